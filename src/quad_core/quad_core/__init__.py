@@ -1,0 +1,1 @@
+"""Shared pieces of the quadrotor SMC suite: typed values, airframes, the mixer, config."""

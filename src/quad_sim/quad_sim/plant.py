@@ -1,0 +1,212 @@
+"""The two plants of errata item 10, integrated with fixed-step RK4, batched over vehicles.
+
+State rows have 17 entries, shared by both models:
+- 0–2 position (m) and 3–5 velocity (m/s) in the world ENU frame;
+- ``rigid_body``: 6–9 attitude quaternion (w, x, y, z), 10–12 body rates (p, q, r) in rad/s;
+- ``paper``: 6–8 Euler angles (φ, θ, ψ), 9 unused, 10–12 Euler rates (φ̇, θ̇, ψ̇) in rad/s;
+- 13–16 rotor speeds Ω in rad/s.
+
+The propeller group is common to both (Section 3, Fig. 2): a voltage in [0, V_max] sets the
+steady rotor speed KV·V, reached through a first-order lag; each rotor lifts k_f·Ω² and the
+corrected mixer of eq. (2) turns the lifts into (F, τ1, τ2, τ3).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+from quad_core.rotation import euler_from_quat, euler_rates_from_body, quat_from_euler
+from quad_core.types import VehicleState
+from quad_sim import params as P
+from quad_sim.disturbance import force_at
+
+RIGID_BODY, PAPER = 0, 1
+MODELS = {'rigid_body': RIGID_BODY, 'paper': PAPER}
+STATE_SIZE = 17
+POS, VEL, ATT, RATE, ROTOR = 0, 3, 6, 10, 13
+
+
+@njit(cache=True)
+def rotor_wrench(x: np.ndarray, p: np.ndarray) -> tuple:
+    """(F, τ1, τ2, τ3) of eq. (2) from the rotor speeds in state x."""
+    out = np.zeros(4)
+    for i in range(4):
+        lift = p[P.KF] * x[ROTOR + i] ** 2
+        for r in range(4):
+            out[r] += p[P.MIXER + 4 * r + i] * lift
+    return out[0], out[1], out[2], out[3]
+
+
+@njit(cache=True)
+def _translation(dx: np.ndarray, x: np.ndarray, p: np.ndarray, thrust: float, zb: tuple,
+                 ext: tuple) -> None:
+    """Eq. (1a)–(1c): thrust along body z, linear drag k_i, gravity, external force."""
+    for a in range(3):
+        dx[POS + a] = x[VEL + a]
+        dx[VEL + a] = (thrust * zb[a] - p[P.KX + a] * x[VEL + a] + ext[a]) / p[P.MASS]
+    dx[VEL + 2] -= p[P.GRAVITY]
+
+
+@njit(cache=True)
+def _rigid_body(dx: np.ndarray, x: np.ndarray, p: np.ndarray, wrench: tuple,
+                ext: tuple) -> None:
+    """Quaternion kinematics and I ω̇ = τ − ω × I ω in the body frame."""
+    qw, qx, qy, qz = x[ATT], x[ATT + 1], x[ATT + 2], x[ATT + 3]
+    zb = (2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), 1 - 2 * (qx * qx + qy * qy))
+    _translation(dx, x, p, wrench[0], zb, ext)
+    wx, wy, wz = x[RATE], x[RATE + 1], x[RATE + 2]
+    dx[ATT] = -0.5 * (qx * wx + qy * wy + qz * wz)
+    dx[ATT + 1] = 0.5 * (qw * wx + qy * wz - qz * wy)
+    dx[ATT + 2] = 0.5 * (qw * wy - qx * wz + qz * wx)
+    dx[ATT + 3] = 0.5 * (qw * wz + qx * wy - qy * wx)
+    ix, iy, iz = p[P.IX], p[P.IY], p[P.IZ]
+    # Body torque (x, y, z) is (τ2, τ1, τ3): τ1 pitches about y, τ2 rolls about x.
+    dx[RATE] = (wrench[2] - (iz - iy) * wy * wz) / ix
+    dx[RATE + 1] = (wrench[1] - (ix - iz) * wz * wx) / iy
+    dx[RATE + 2] = (wrench[3] - (iy - ix) * wx * wy) / iz
+
+
+@njit(cache=True)
+def _paper(dx: np.ndarray, x: np.ndarray, p: np.ndarray, wrench: tuple, ext: tuple) -> None:
+    """Eq. (1) exactly: Euler angles driven as if they were body rates (near hover)."""
+    phi, theta, psi = x[ATT], x[ATT + 1], x[ATT + 2]
+    dphi, dtheta, dpsi = x[RATE], x[RATE + 1], x[RATE + 2]
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    zb = (math.cos(psi) * math.sin(theta) * cphi + math.sin(psi) * sphi,
+          math.sin(psi) * math.sin(theta) * cphi - sphi * math.cos(psi),
+          math.cos(theta) * cphi)
+    _translation(dx, x, p, wrench[0], zb, ext)
+    ix, iy, iz = p[P.IX], p[P.IY], p[P.IZ]
+    dx[ATT], dx[ATT + 1], dx[ATT + 2], dx[ATT + 3] = dphi, dtheta, dpsi, 0.0
+    dx[RATE + 1] = (wrench[1] + (iz - ix) * dphi * dpsi) / iy  # eq. (1d)
+    dx[RATE] = (wrench[2] + (iy - iz) * dtheta * dpsi) / ix  # eq. (1e)
+    dx[RATE + 2] = (wrench[3] + (ix - iy) * dphi * dtheta) / iz  # eq. (1f)
+
+
+@njit(cache=True)
+def derivative(dx: np.ndarray, x: np.ndarray, voltage: np.ndarray, p: np.ndarray,
+               sched: np.ndarray, t: float, model: int) -> None:
+    """ẋ of one vehicle: rigid body or eq. (1), plus the motor lag."""
+    wrench = rotor_wrench(x, p)
+    ext = force_at(sched, t)
+    if model == RIGID_BODY:
+        _rigid_body(dx, x, p, wrench, ext)
+    else:
+        _paper(dx, x, p, wrench, ext)
+    for i in range(4):
+        target = p[P.KV] * min(max(voltage[i], 0.0), p[P.VMAX])  # the voltage limiter
+        dx[ROTOR + i] = (target - x[ROTOR + i]) / p[P.TAU]
+
+
+@njit(cache=True)
+def rk4_step(x: np.ndarray, voltage: np.ndarray, p: np.ndarray, sched: np.ndarray, t: float,
+             dt: float, model: int) -> None:
+    """One classic RK4 step of one vehicle, in place, with the voltage held (zero-order hold)."""
+    k = np.empty((5, STATE_SIZE))
+    k1, k2, k3, k4, tmp = k[0], k[1], k[2], k[3], k[4]
+    derivative(k1, x, voltage, p, sched, t, model)
+    tmp[:] = x + 0.5 * dt * k1
+    derivative(k2, tmp, voltage, p, sched, t + 0.5 * dt, model)
+    tmp[:] = x + 0.5 * dt * k2
+    derivative(k3, tmp, voltage, p, sched, t + 0.5 * dt, model)
+    tmp[:] = x + dt * k3
+    derivative(k4, tmp, voltage, p, sched, t + dt, model)
+    x += dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    if model == RIGID_BODY:
+        x[ATT:ATT + 4] /= np.sqrt(np.sum(x[ATT:ATT + 4] ** 2))
+
+
+@njit(cache=True)
+def ground_contact(x: np.ndarray, model: int) -> None:
+    """Rest on z = 0: the landing gear stops the vehicle, levels it and keeps its yaw."""
+    if x[POS + 2] >= 0.0:
+        return
+    x[POS + 2] = 0.0
+    x[VEL:VEL + 3] = 0.0
+    x[RATE:RATE + 3] = 0.0
+    if model == RIGID_BODY:
+        yaw = euler_from_quat(x[ATT], x[ATT + 1], x[ATT + 2], x[ATT + 3])[2]
+        x[ATT], x[ATT + 1], x[ATT + 2], x[ATT + 3] = quat_from_euler(0.0, 0.0, yaw)
+    else:
+        x[ATT] = x[ATT + 1] = 0.0
+
+
+def _advance(x: np.ndarray, voltage: np.ndarray, p: np.ndarray, sched: np.ndarray, t: float,
+             dt: float, steps: int, model: int, ground: bool) -> None:
+    for i in prange(x.shape[0]):
+        for k in range(steps):
+            rk4_step(x[i], voltage[i], p[i], sched, t + k * dt, dt, model)
+            if ground:
+                ground_contact(x[i], model)
+
+
+_advance_serial = njit(cache=True)(_advance)
+_advance_parallel = njit(cache=True, parallel=True)(_advance)
+#: Batches at least this large run on all cores.
+PARALLEL_FROM = 64
+
+
+@njit(cache=True)
+def _observe(x: np.ndarray, model: int, pos: np.ndarray, vel: np.ndarray, euler: np.ndarray,
+             rates: np.ndarray) -> None:
+    for i in range(x.shape[0]):
+        pos[i] = x[i, POS:POS + 3]
+        vel[i] = x[i, VEL:VEL + 3]
+        if model == PAPER:
+            euler[i] = x[i, ATT:ATT + 3]
+            rates[i] = x[i, RATE:RATE + 3]
+            continue
+        roll, pitch, yaw = euler_from_quat(x[i, ATT], x[i, ATT + 1], x[i, ATT + 2],
+                                           x[i, ATT + 3])
+        euler[i, 0], euler[i, 1], euler[i, 2] = roll, pitch, yaw
+        rates[i, 0], rates[i, 1], rates[i, 2] = euler_rates_from_body(
+            roll, pitch, x[i, RATE], x[i, RATE + 1], x[i, RATE + 2])
+
+
+@dataclass
+class Plant:
+    """A batch of N vehicles with their own true parameters, sharing one disturbance schedule."""
+
+    #: 'rigid_body' (default) or 'paper' (eq. (1), errata item 10).
+    model: str
+    #: (N, params.SIZE) true parameters, from :func:`quad_sim.params.pack`.
+    params: np.ndarray
+    #: (K, 6) disturbance schedule, from :func:`quad_sim.disturbance.schedule`.
+    disturbances: np.ndarray
+    #: RK4 step, s.
+    step_s: float = 1e-3
+    #: Whether the vehicle rests on z = 0.
+    ground_contact: bool = True
+
+    def initial_state(self, position: np.ndarray, velocity: np.ndarray | None = None,
+                      yaw: float = 0.0, hovering: bool = False) -> np.ndarray:
+        """(N, 17) level state; rotors stopped, or spinning at each vehicle's hover speed."""
+        x = np.zeros((self.params.shape[0], STATE_SIZE))
+        x[:, POS:POS + 3] = position
+        if velocity is not None:
+            x[:, VEL:VEL + 3] = velocity
+        if MODELS[self.model] == RIGID_BODY:
+            x[:, ATT:ATT + 4] = quat_from_euler(0.0, 0.0, yaw)
+        else:
+            x[:, ATT + 2] = yaw
+        if hovering:
+            weight = self.params[:, P.MASS] * self.params[:, P.GRAVITY]
+            x[:, ROTOR:] = np.sqrt(weight / 4.0 / self.params[:, P.KF])[:, None]
+        return x
+
+    def advance(self, x: np.ndarray, voltage: np.ndarray, t: float, steps: int) -> None:
+        """Integrate ``steps`` RK4 steps from time t, in place, holding the motor voltages."""
+        run = _advance_parallel if x.shape[0] >= PARALLEL_FROM else _advance_serial
+        run(x, np.ascontiguousarray(voltage, dtype=float), self.params, self.disturbances, t,
+            self.step_s, steps, MODELS[self.model], self.ground_contact)
+
+    def observe(self, x: np.ndarray) -> VehicleState:
+        """The true state as a controller sees it (Euler angles and Euler rates)."""
+        n = x.shape[0]
+        pos, vel, euler, rates = (np.empty((n, 3)) for _ in range(4))
+        _observe(x, MODELS[self.model], pos, vel, euler, rates)
+        return VehicleState(pos, vel, euler, rates)

@@ -1,0 +1,1 @@
+"""Scenario runner, metrics, reports and plots of the quadrotor SMC suite."""

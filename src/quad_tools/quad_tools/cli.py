@@ -1,0 +1,117 @@
+"""``./quad sim`` and ``./quad demo``: headless scenario runs with report, timeseries and plots."""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from quad_core.config import ConfigError
+from quad_tools import plots, report, sampling
+from quad_tools.runner import prepare, simulate
+from quad_tools.scenario import load_scenario
+
+#: Exit code for bad input (a bad scenario, preset or airframe, or bad arguments).
+BAD_INPUT = 2
+
+
+def progress_printer(label: str) -> Callable[[float], None]:
+    """Print progress to stderr every 10 %, with the elapsed time."""
+    start, shown = time.monotonic(), [-1]
+
+    def show(fraction: float) -> None:
+        tenth = int(fraction * 10)
+        if tenth > shown[0]:
+            shown[0] = tenth
+            print(f'{label}: {tenth * 10:3d} % ({time.monotonic() - start:.1f} s)',
+                  file=sys.stderr, flush=True)
+    return show
+
+
+def run_sim(scenario_arg: str, out: Path, samples: int | None, seed: int) -> dict:
+    """Run a scenario (optionally as a Monte Carlo batch) and write everything to ``out``."""
+    scenario, path = load_scenario(scenario_arg)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter('always')
+        setup = prepare(scenario)
+    for w in caught:
+        print(f'warning: {w.message}', file=sys.stderr)
+    nominal = setup.nominal
+    monte_carlo = None
+    if samples is None:
+        airframes = [scenario.true_params.apply(nominal)]
+    else:
+        draws = sampling.draw(scenario.uncertainty, samples, seed)
+        batch, _ = simulate(setup, [p.apply(nominal) for p in draws],
+                            progress=progress_printer(f'{path.stem} ×{samples}'))
+        monte_carlo = report.monte_carlo_summary(batch, seed)
+        worst = int(np.argmax(np.where(batch.diverged, np.inf, batch.max_error)))
+        monte_carlo['worst'] = {'index': worst, **vars(draws[worst])}
+        airframes = [draws[worst].apply(nominal)]
+    metrics, rec = simulate(setup, airframes, record=True,
+                            progress=progress_printer(path.stem))
+    result = report.build_report(setup, path.stem, report.vehicle_summary(metrics, 0), rec,
+                                 monte_carlo)
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    report.write_report(result, out / 'report.json')
+    report.write_timeseries(rec, out / 'timeseries.csv')
+    plots.write_plots(rec, out / 'plots')
+    return result
+
+
+def _headline(result: dict) -> str:
+    def mm(v: float | None) -> str:
+        return 'n/a' if v is None else f'{v * 1000:.3g} mm'
+    lines = [f"{result['scenario']} ({result['controller']}, {result['plant']} plant): "
+             f"RMSE {mm(result['rmse_m'])}, max error after settle {mm(result['max_error_m'])}, "
+             f"diverged: {result['diverged']}"]
+    failed = [c for c, row in result['gain_check'].items() if not row['ok']]
+    lines.append(f"gain check: {'all channels hold' if not failed else 'fails for ' + ', '.join(failed)}")
+    for d in result['disturbances']:
+        lines.append(f"impulse {d['peak_n']:g} N on {d['axis']} at {d['t']:g} s: peak error "
+                     f"{mm(d['peak_error_m'])}, recovery {d['recovery_s']} s")
+    if 'monte_carlo' in result:
+        mc = result['monte_carlo']
+        lines.append(f"monte carlo: {mc['samples']} samples, {mc['diverged']} diverged, max "
+                     f"error {mm(mc['max_error_m']['max'])} (p95 {mm(mc['max_error_m']['p95'])})")
+    return '\n'.join(lines)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='quad', description=__doc__)
+    sub = parser.add_subparsers(dest='command', required=True)
+    sim = sub.add_parser('sim', help='run a scenario headless')
+    sim.add_argument('scenario', help='a path, or a name in config/scenarios/')
+    sim.add_argument('--out', type=Path, required=True, help='output folder (replaced)')
+    sim.add_argument('--samples', type=int, help='Monte Carlo: parameter sets to draw')
+    sim.add_argument('--seed', type=int, default=0, help='Monte Carlo seed')
+    demo = sub.add_parser('demo', help='the README demo: config/scenarios/demo.yaml')
+    demo.add_argument('--out', type=Path, default=Path('runs/demo'))
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns 0 when the run completes (diverged or not), 2 on bad input."""
+    args = _parser().parse_args(argv)
+    if args.command == 'demo':
+        args.scenario, args.samples, args.seed = 'demo', None, 0
+    try:
+        result = run_sim(args.scenario, args.out, args.samples, args.seed)
+    except (ConfigError, ValueError) as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return BAD_INPUT
+    print(_headline(result))
+    print(f'wrote {args.out}/report.json, timeseries.csv and plots/')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

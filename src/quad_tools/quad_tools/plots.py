@@ -1,0 +1,115 @@
+"""PNG figures of a run, in the manner of the paper's Figs. 4–8."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from quad_tools.runner import Recording  # noqa: E402
+
+#: Longest series drawn; longer runs are decimated evenly.
+MAX_POINTS = 6000
+
+
+def _grid(rows: int, title: str, t_label: bool = True) -> tuple[plt.Figure, np.ndarray]:
+    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.1 * rows), sharex=True)
+    fig.suptitle(title)
+    if t_label:
+        axes[-1].set_xlabel('t (s)')
+    return fig, np.atleast_1d(axes)
+
+
+def _save(fig: plt.Figure, path: Path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def tracking(rec: Recording, path: Path) -> None:
+    """Fig. 4: desired and actual x, y, z and ψ."""
+    fig, axes = _grid(4, 'Desired and actual trajectories')
+    desired = np.column_stack([rec.ref_position, rec.ref_yaw])
+    actual = np.column_stack([rec.position, rec.euler[:, 2]])
+    for ax, label, d, a in zip(axes, ('x (m)', 'y (m)', 'z (m)', 'ψ (rad)'), desired.T,
+                               actual.T):
+        ax.plot(rec.t, d, 'k--', lw=1.2, label='desired')
+        ax.plot(rec.t, a, 'C0', lw=1.0, label='actual')
+        ax.set_ylabel(label)
+    axes[0].legend(loc='upper right')
+    _save(fig, path)
+
+
+def path_3d(rec: Recording, path: Path) -> None:
+    """Fig. 5: desired and actual path in 3D."""
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection='3d')
+    ax.plot(*rec.ref_position.T, 'k--', lw=1.2, label='desired')
+    ax.plot(*rec.position.T, 'C0', lw=1.0, label='actual')
+    ax.set_xlabel('x (m)')
+    ax.set_ylabel('y (m)')
+    ax.set_zlabel('z (m)')
+    ax.legend()
+    ax.set_title('Desired and actual path')
+    _save(fig, path)
+
+
+def control_inputs(rec: Recording, path: Path) -> None:
+    """Fig. 6: F, τ1, τ2, τ3 and the four motor voltages."""
+    fig, axes = _grid(5, 'Control inputs')
+    for ax, label, series in zip(axes, ('F (N)', 'τ1 (N·m)', 'τ2 (N·m)', 'τ3 (N·m)'),
+                                 rec.wrench.T):
+        ax.plot(rec.t, series, 'C0', lw=0.8)
+        ax.set_ylabel(label)
+    for i, series in enumerate(rec.voltage.T):
+        axes[4].plot(rec.t, series, lw=0.8, label=f'rotor {i + 1}')
+    axes[4].set_ylabel('voltage (V)')
+    axes[4].legend(loc='upper right', ncol=4, fontsize='small')
+    _save(fig, path)
+
+
+def sliding_surfaces(rec: Recording, path: Path) -> None:
+    """Fig. 7: the sliding surfaces of eq. (7)."""
+    fig, axes = _grid(6, 'Sliding surfaces, eq. (7)')
+    for ax, label, series in zip(axes, ('s_x', 's_y', 's_z', 's_θ', 's_φ', 's_ψ'),
+                                 rec.surface.T):
+        ax.plot(rec.t, series, 'C0', lw=0.8)
+        ax.axhline(0.0, color='k', lw=0.5)
+        ax.set_ylabel(label)
+    _save(fig, path)
+
+
+def tracking_errors(rec: Recording, path: Path) -> None:
+    """Fig. 8: tracking errors e1, e3, e5, e11 of eq. (6), and the 3D error."""
+    fig, axes = _grid(5, 'Tracking errors, eq. (6)')
+    errors = np.column_stack([rec.position - rec.ref_position, rec.yaw_error, rec.error])
+    labels = ('e1 = x − x_d (m)', 'e3 = y − y_d (m)', 'e5 = z − z_d (m)', 'e11 = ψ − ψ_d (rad)',
+              '|p − p_d| (m)')
+    for ax, label, series in zip(axes, labels, errors.T):
+        ax.plot(rec.t, series, 'C3', lw=0.8)
+        ax.set_ylabel(label, fontsize='small')
+    _save(fig, path)
+
+
+FIGURES = {'tracking': tracking, 'path_3d': path_3d, 'control_inputs': control_inputs,
+           'sliding_surfaces': sliding_surfaces, 'tracking_errors': tracking_errors}
+
+
+def _decimate(rec: Recording) -> Recording:
+    step = max(1, len(rec.t) // MAX_POINTS)
+    return Recording(*(getattr(rec, f)[::step] for f in rec.__dataclass_fields__))
+
+
+def write_plots(rec: Recording, folder: Path) -> list[Path]:
+    """Every figure as folder/<name>.png."""
+    folder.mkdir(parents=True, exist_ok=True)
+    rec = _decimate(rec)
+    paths = []
+    for name, draw in FIGURES.items():
+        paths.append(folder / f'{name}.png')
+        draw(rec, paths[-1])
+    return paths
