@@ -33,12 +33,14 @@ POS, VEL, ATT, RATE, ROTOR = 0, 3, 6, 10, 13
 @njit(cache=True)
 def rotor_wrench(x: np.ndarray, p: np.ndarray) -> tuple:
     """(F, τ1, τ2, τ3) of eq. (2) from the rotor speeds in state x."""
-    out = np.zeros(4)
+    f0 = f1 = f2 = f3 = 0.0
     for i in range(4):
         lift = p[P.KF] * x[ROTOR + i] ** 2
-        for r in range(4):
-            out[r] += p[P.MIXER + 4 * r + i] * lift
-    return out[0], out[1], out[2], out[3]
+        f0 += p[P.MIXER + i] * lift
+        f1 += p[P.MIXER + 4 + i] * lift
+        f2 += p[P.MIXER + 8 + i] * lift
+        f3 += p[P.MIXER + 12 + i] * lift
+    return f0, f1, f2, f3
 
 
 @njit(cache=True)
@@ -104,20 +106,28 @@ def derivative(dx: np.ndarray, x: np.ndarray, voltage: np.ndarray, p: np.ndarray
 
 @njit(cache=True)
 def rk4_step(x: np.ndarray, voltage: np.ndarray, p: np.ndarray, sched: np.ndarray, t: float,
-             dt: float, model: int) -> None:
-    """One classic RK4 step of one vehicle, in place, with the voltage held (zero-order hold)."""
-    k = np.empty((5, STATE_SIZE))
-    k1, k2, k3, k4, tmp = k[0], k[1], k[2], k[3], k[4]
+             dt: float, model: int, k: np.ndarray) -> None:
+    """One classic RK4 step of one vehicle, in place, with the voltage held (zero-order hold).
+
+    ``k`` is (5, 17) scratch space for the four stages and the trial state.
+    """
+    k1, k2, k3, k4, trial = k[0], k[1], k[2], k[3], k[4]
     derivative(k1, x, voltage, p, sched, t, model)
-    tmp[:] = x + 0.5 * dt * k1
-    derivative(k2, tmp, voltage, p, sched, t + 0.5 * dt, model)
-    tmp[:] = x + 0.5 * dt * k2
-    derivative(k3, tmp, voltage, p, sched, t + 0.5 * dt, model)
-    tmp[:] = x + dt * k3
-    derivative(k4, tmp, voltage, p, sched, t + dt, model)
-    x += dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    for j in range(STATE_SIZE):
+        trial[j] = x[j] + 0.5 * dt * k1[j]
+    derivative(k2, trial, voltage, p, sched, t + 0.5 * dt, model)
+    for j in range(STATE_SIZE):
+        trial[j] = x[j] + 0.5 * dt * k2[j]
+    derivative(k3, trial, voltage, p, sched, t + 0.5 * dt, model)
+    for j in range(STATE_SIZE):
+        trial[j] = x[j] + dt * k3[j]
+    derivative(k4, trial, voltage, p, sched, t + dt, model)
+    for j in range(STATE_SIZE):
+        x[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
     if model == RIGID_BODY:
-        x[ATT:ATT + 4] /= np.sqrt(np.sum(x[ATT:ATT + 4] ** 2))
+        norm = math.sqrt(x[ATT] ** 2 + x[ATT + 1] ** 2 + x[ATT + 2] ** 2 + x[ATT + 3] ** 2)
+        for j in range(ATT, ATT + 4):
+            x[j] /= norm
 
 
 @njit(cache=True)
@@ -135,13 +145,21 @@ def ground_contact(x: np.ndarray, model: int) -> None:
         x[ATT] = x[ATT + 1] = 0.0
 
 
-def _advance(x: np.ndarray, voltage: np.ndarray, p: np.ndarray, sched: np.ndarray, t: float,
+@njit(cache=True)
+def _advance_one(x: np.ndarray, voltage: np.ndarray, p: np.ndarray, sched: np.ndarray,
+                 t: float, dt: float, steps: int, model: int, ground: bool) -> None:
+    scratch = np.empty((5, STATE_SIZE))
+    for k in range(steps):
+        rk4_step(x, voltage, p, sched, t + k * dt, dt, model, scratch)
+        if ground:
+            ground_contact(x, model)
+
+
+def _advance(x: np.ndarray, voltage: np.ndarray, p: np.ndarray, forces: np.ndarray, t: float,
              dt: float, steps: int, model: int, ground: bool) -> None:
+    # Not named `sched`: numba's parallel lowering reserves that name.
     for i in prange(x.shape[0]):
-        for k in range(steps):
-            rk4_step(x[i], voltage[i], p[i], sched, t + k * dt, dt, model)
-            if ground:
-                ground_contact(x[i], model)
+        _advance_one(x[i], voltage[i], p[i], forces, t, dt, steps, model, ground)
 
 
 _advance_serial = njit(cache=True)(_advance)
@@ -206,7 +224,7 @@ class Plant:
 
     def observe(self, x: np.ndarray) -> VehicleState:
         """The true state as a controller sees it (Euler angles and Euler rates)."""
-        n = x.shape[0]
-        pos, vel, euler, rates = (np.empty((n, 3)) for _ in range(4))
+        out = np.empty((x.shape[0], 12))
+        pos, vel, euler, rates = out[:, 0:3], out[:, 3:6], out[:, 6:9], out[:, 9:12]
         _observe(x, MODELS[self.model], pos, vel, euler, rates)
         return VehicleState(pos, vel, euler, rates)

@@ -83,11 +83,11 @@ class SlidingModeController:
 
     def update(self, t: float, state: VehicleState, ref: ReferenceSample) -> ControlCommand:
         """One control period: the reference is shared by every vehicle of the batch."""
-        reference = np.concatenate([ref.position, ref.velocity, ref.acceleration,
-                                    [ref.yaw, ref.yaw_rate, ref.yaw_acceleration]])
         out = np.empty((state.position.shape[0], 21))
         self._run(self.row, state.position, state.velocity, state.euler, state.euler_rate,
-                  reference, self._filter, self._integral, out)
+                  ref.position, ref.velocity, ref.acceleration, float(ref.yaw),
+                  float(ref.yaw_rate), float(ref.yaw_acceleration), self._filter,
+                  self._integral, out)
         return ControlCommand(out[:, :4], out[:, 4:8], out[:, 8:12], out[:, 12:15],
                               out[:, 15:21])
 

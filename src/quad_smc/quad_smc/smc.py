@@ -93,22 +93,29 @@ def _switch(c: np.ndarray, channel: int, s: float, integral: np.ndarray) -> floa
 
 
 @njit(cache=True)
+def _position_channel(c: np.ndarray, a: int, pos: np.ndarray, vel: np.ndarray, ref: np.ndarray,
+                      s: np.ndarray, integral: np.ndarray) -> float:
+    """Errors (6), surface (7a)–(7c) into s[a], and the force (11a)–(11c) on axis a."""
+    e, de = pos[a] - ref[a], vel[a] - ref[3 + a]
+    s[a] = sliding_surface(e, de, c[LAMBDA + a])
+    return nominal_force(c, a, ref[6 + a], de, vel[a]) - _switch(c, a, s[a], integral)
+
+
+@njit(cache=True)
 def control_step(c: np.ndarray, pos: np.ndarray, vel: np.ndarray, euler: np.ndarray,
                  rates: np.ndarray, ref: np.ndarray, filt: np.ndarray, integral: np.ndarray,
                  out: np.ndarray) -> None:
     """One vehicle: eq. (6)–(11), (4) and the inverse of (2).
 
-    ``ref`` is (x_d, ẋ_d, ẍ_d, ψ_d, ψ̇_d, ψ̈_d) flattened to 12 values. ``out`` receives
+    ``ref`` is (x_d, ẋ_d, ẍ_d, ψ_d, ψ̇_d, ψ̈_d) as 12 values. ``out`` receives
     voltage (4), rotor speed (4), wrench (F, τ1, τ2, τ3), attitude setpoint (φ_d, θ_d, ψ_d) and
     the six sliding surfaces: 21 values.
     """
     s = out[15:21]
-    force = np.empty(3)
-    for a in range(3):  # errors (6) and surfaces (7a)–(7c)
-        e, de = pos[a] - ref[a], vel[a] - ref[3 + a]
-        s[a] = sliding_surface(e, de, c[LAMBDA + a])
-        force[a] = nominal_force(c, a, ref[6 + a], de, vel[a]) - _switch(c, a, s[a], integral)
-    thrust, theta_d, phi_d = coordinate_converter(c, force[0], force[1], force[2], euler[2])
+    fx = _position_channel(c, 0, pos, vel, ref, s, integral)
+    fy = _position_channel(c, 1, pos, vel, ref, s, integral)
+    fz = _position_channel(c, 2, pos, vel, ref, s, integral)
+    thrust, theta_d, phi_d = coordinate_converter(c, fx, fy, fz, euler[2])
     theta_c, dtheta_c, ddtheta_c = command_filter_step(c, filt, 0, theta_d)
     phi_c, dphi_c, ddphi_c = command_filter_step(c, filt, 2, phi_d)
     filt[4] = 1.0
@@ -132,8 +139,12 @@ def control_step(c: np.ndarray, pos: np.ndarray, vel: np.ndarray, euler: np.ndar
 
 
 def _control_batch(c: np.ndarray, pos: np.ndarray, vel: np.ndarray, euler: np.ndarray,
-                   rates: np.ndarray, ref: np.ndarray, filt: np.ndarray, integral: np.ndarray,
-                   out: np.ndarray) -> None:
+                   rates: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray,
+                   ref_acc: np.ndarray, yaw: float, yaw_rate: float, yaw_acc: float,
+                   filt: np.ndarray, integral: np.ndarray, out: np.ndarray) -> None:
+    ref = np.empty(12)
+    ref[0:3], ref[3:6], ref[6:9] = ref_pos, ref_vel, ref_acc
+    ref[9], ref[10], ref[11] = yaw, yaw_rate, yaw_acc
     for i in prange(pos.shape[0]):
         control_step(c, pos[i], vel[i], euler[i], rates[i], ref, filt[i], integral[i], out[i])
 

@@ -99,15 +99,10 @@ FIGURES = {'tracking': tracking, 'path_3d': path_3d, 'control_inputs': control_i
            'sliding_surfaces': sliding_surfaces, 'tracking_errors': tracking_errors}
 
 
-def _decimate(rec: Recording) -> Recording:
-    step = max(1, len(rec.t) // MAX_POINTS)
-    return Recording(*(getattr(rec, f)[::step] for f in rec.__dataclass_fields__))
-
-
 def write_plots(rec: Recording, folder: Path) -> list[Path]:
     """Every figure as folder/<name>.png."""
     folder.mkdir(parents=True, exist_ok=True)
-    rec = _decimate(rec)
+    rec = rec.every(max(1, len(rec.t) // MAX_POINTS))
     paths = []
     for name, draw in FIGURES.items():
         paths.append(folder / f'{name}.png')

@@ -10,7 +10,8 @@ from typing import Any
 import numpy as np
 
 from quad_sim.disturbance import Impulse
-from quad_tools.runner import BatchMetrics, Recording, Setup
+from quad_tools.metrics import BatchMetrics
+from quad_tools.runner import Recording, Setup
 
 #: An impulse is recovered once the 3D error is back within this and stays there, m.
 RECOVERY_BAND_M = 0.05

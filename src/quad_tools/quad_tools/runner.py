@@ -7,7 +7,7 @@ only, so memory does not grow with N × steps).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -19,23 +19,30 @@ from quad_sim.disturbance import schedule
 from quad_sim.plant import Plant
 from quad_smc.controller import build_smc, load_preset
 from quad_smc.trajectory import Trajectory, build_trajectory
+from quad_tools.metrics import BatchMetrics
 from quad_tools.scenario import Scenario
 
 
 @dataclass
 class Recording:
-    """Time series of one vehicle, at the control rate."""
+    """Time series of one vehicle at the control rate: what it did and what it was told."""
 
     t: np.ndarray
-    position: np.ndarray
-    velocity: np.ndarray
-    euler: np.ndarray
-    ref_position: np.ndarray
-    ref_yaw: np.ndarray
-    wrench: np.ndarray
-    voltage: np.ndarray
-    attitude_setpoint: np.ndarray
-    surface: np.ndarray
+    #: (T, 12) position, velocity, Euler angles and Euler rates, as the controller saw them.
+    state: np.ndarray
+    reference: ReferenceSample
+    #: (T, 21) voltage (4), rotor speed (4), wrench (4), attitude setpoint (3), surfaces (6).
+    command: np.ndarray
+
+    position = property(lambda self: self.state[:, 0:3])
+    velocity = property(lambda self: self.state[:, 3:6])
+    euler = property(lambda self: self.state[:, 6:9])
+    ref_position = property(lambda self: self.reference.position)
+    ref_yaw = property(lambda self: self.reference.yaw)
+    voltage = property(lambda self: self.command[:, 0:4])
+    wrench = property(lambda self: self.command[:, 8:12])
+    attitude_setpoint = property(lambda self: self.command[:, 12:15])
+    surface = property(lambda self: self.command[:, 15:21])
 
     @property
     def error(self) -> np.ndarray:
@@ -47,40 +54,11 @@ class Recording:
         """(T,) yaw error wrapped to (−π, π], rad."""
         return wrap_angle(self.euler[:, 2] - self.ref_yaw)
 
-
-@dataclass
-class BatchMetrics:
-    """Per-vehicle metrics accumulated step by step."""
-
-    n: int
-    settle_s: float
-    divergence_m: float
-    sum_sq: np.ndarray = field(init=False)
-    max_error: np.ndarray = field(init=False)
-    max_yaw_error: np.ndarray = field(init=False)
-    diverged: np.ndarray = field(init=False)
-    steps: int = 0
-
-    def __post_init__(self) -> None:
-        self.sum_sq = np.zeros(self.n)
-        self.max_error = np.zeros(self.n)
-        self.max_yaw_error = np.zeros(self.n)
-        self.diverged = np.zeros(self.n, dtype=bool)
-
-    def update(self, t: float, error: np.ndarray, yaw_error: np.ndarray) -> None:
-        """Fold in one step's 3D errors (N,) and yaw errors (N,)."""
-        self.steps += 1
-        self.sum_sq += error**2
-        self.diverged |= ~(error <= self.divergence_m)  # NaN counts as diverged
-        if t >= self.settle_s:
-            np.fmax(self.max_error, np.where(np.isfinite(error), error, np.inf),
-                    out=self.max_error)
-            np.fmax(self.max_yaw_error, np.abs(yaw_error), out=self.max_yaw_error)
-
-    @property
-    def rmse(self) -> np.ndarray:
-        """3D position RMSE over the whole run, m."""
-        return np.sqrt(self.sum_sq / max(self.steps, 1))
+    def every(self, step: int) -> Recording:
+        """Every step-th sample, for plotting long runs."""
+        pick = slice(None, None, step)
+        return Recording(self.t[pick], self.state[pick], self.reference.at(pick),
+                         self.command[pick])
 
 
 @dataclass
@@ -124,7 +102,8 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
     times = np.arange(round(sc.duration_s * sc.control_rate_hz)) * period
     refs = setup.trajectory.sample(times)
     metrics = BatchMetrics(n, sc.settle_s, sc.divergence_m)
-    rec = _allocate(times) if record else None
+    rec = Recording(times, np.full((len(times), 12), np.nan), refs,
+                    np.full((len(times), 21), np.nan)) if record else None
     setup.controller.reset(n)
     report_every = max(1, len(times) // 100)
     with np.errstate(all='ignore'):  # diverging vehicles overflow; they are flagged, not fatal
@@ -132,26 +111,18 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
             state = plant.observe(x)
             ref = refs.at(k)
             cmd = setup.controller.update(t, state, ref)
-            error = np.linalg.norm(state.position - ref.position, axis=1)
-            metrics.update(t, error, wrap_angle(state.euler[:, 2] - ref.yaw))
+            metrics.update(t, state.position, ref.position, state.euler[:, 2], float(ref.yaw))
             if rec is not None:
-                _store(rec, k, state, ref, cmd)
+                _store(rec, k, state, cmd)
             plant.advance(x, cmd.voltage, t, sc.substeps)
             if progress is not None and k % report_every == 0:
                 progress(k / len(times))
     return metrics, rec
 
 
-def _allocate(times: np.ndarray) -> Recording:
-    n = len(times)
-    return Recording(times, *(np.full((n, w), np.nan) for w in (3, 3, 3, 3)),
-                     np.full(n, np.nan), *(np.full((n, w), np.nan) for w in (4, 4, 3, 6)))
-
-
-def _store(rec: Recording, k: int, state: VehicleState, ref: ReferenceSample,
-           cmd: ControlCommand) -> None:
-    rec.position[k], rec.velocity[k], rec.euler[k] = (state.position[0], state.velocity[0],
-                                                      state.euler[0])
-    rec.ref_position[k], rec.ref_yaw[k] = ref.position, ref.yaw
-    rec.wrench[k], rec.voltage[k] = cmd.wrench[0], cmd.voltage[0]
-    rec.attitude_setpoint[k], rec.surface[k] = cmd.attitude_setpoint[0], cmd.surface[0]
+def _store(rec: Recording, k: int, state: VehicleState, cmd: ControlCommand) -> None:
+    row, out = rec.state[k], rec.command[k]
+    row[0:3], row[3:6], row[6:9], row[9:12] = (state.position[0], state.velocity[0],
+                                               state.euler[0], state.euler_rate[0])
+    out[0:4], out[4:8], out[8:12] = cmd.voltage[0], cmd.rotor_speed[0], cmd.wrench[0]
+    out[12:15], out[15:21] = cmd.attitude_setpoint[0], cmd.surface[0]
