@@ -15,7 +15,10 @@ setup(
     zip_safe=False,
     maintainer='quad-smc maintainers',
     maintainer_email='maintainers@quad-smc.dev',
-    description='Shared pieces of the quadrotor SMC suite: typed values, airframes, the mixer of eq. (2) and validated YAML config.',
+    description=(
+        'Shared pieces of the quadrotor SMC suite: typed values, airframes, the mixer of eq. '
+        '(2) and validated YAML config.'
+    ),
     license='Apache-2.0',
     entry_points={'console_scripts': []},
 )

@@ -15,7 +15,10 @@ setup(
     zip_safe=False,
     maintainer='quad-smc maintainers',
     maintainer_email='maintainers@quad-smc.dev',
-    description='Quadrotor plant: the paper eq. (1) model and a full rigid body, a motor and propeller group, and impulse disturbances.',
+    description=(
+        'Quadrotor plant: the paper eq. (1) model and a full rigid body, a motor and '
+        'propeller group, and impulse disturbances.'
+    ),
     license='Apache-2.0',
     entry_points={'console_scripts': []},
 )

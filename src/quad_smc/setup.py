@@ -15,7 +15,10 @@ setup(
     zip_safe=False,
     maintainer='quad-smc maintainers',
     maintainer_email='maintainers@quad-smc.dev',
-    description='Sliding mode controller of eq. (6)-(13) for quadrotor trajectory tracking, with its reference trajectories and gain synthesis.',
+    description=(
+        'Sliding mode controller of eq. (6)-(13) for quadrotor trajectory tracking, with its '
+        'reference trajectories and gain synthesis.'
+    ),
     license='Apache-2.0',
     entry_points={'console_scripts': []},
 )

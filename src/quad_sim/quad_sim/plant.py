@@ -21,7 +21,7 @@ from numba import njit, prange
 
 from quad_core.rotation import euler_from_quat, euler_rates_from_body, quat_from_euler
 from quad_core.types import VehicleState
-from quad_sim import params as P
+from quad_sim import params as prm
 from quad_sim.disturbance import force_at
 
 RIGID_BODY, PAPER = 0, 1
@@ -35,11 +35,11 @@ def rotor_wrench(x: np.ndarray, p: np.ndarray) -> tuple:
     """(F, τ1, τ2, τ3) of eq. (2) from the rotor speeds in state x."""
     f0 = f1 = f2 = f3 = 0.0
     for i in range(4):
-        lift = p[P.KF] * x[ROTOR + i] ** 2
-        f0 += p[P.MIXER + i] * lift
-        f1 += p[P.MIXER + 4 + i] * lift
-        f2 += p[P.MIXER + 8 + i] * lift
-        f3 += p[P.MIXER + 12 + i] * lift
+        lift = p[prm.KF] * x[ROTOR + i] ** 2
+        f0 += p[prm.MIXER + i] * lift
+        f1 += p[prm.MIXER + 4 + i] * lift
+        f2 += p[prm.MIXER + 8 + i] * lift
+        f3 += p[prm.MIXER + 12 + i] * lift
     return f0, f1, f2, f3
 
 
@@ -49,8 +49,8 @@ def _translation(dx: np.ndarray, x: np.ndarray, p: np.ndarray, thrust: float, zb
     """Eq. (1a)–(1c): thrust along body z, linear drag k_i, gravity, external force."""
     for a in range(3):
         dx[POS + a] = x[VEL + a]
-        dx[VEL + a] = (thrust * zb[a] - p[P.KX + a] * x[VEL + a] + ext[a]) / p[P.MASS]
-    dx[VEL + 2] -= p[P.GRAVITY]
+        dx[VEL + a] = (thrust * zb[a] - p[prm.KX + a] * x[VEL + a] + ext[a]) / p[prm.MASS]
+    dx[VEL + 2] -= p[prm.GRAVITY]
 
 
 @njit(cache=True)
@@ -65,7 +65,7 @@ def _rigid_body(dx: np.ndarray, x: np.ndarray, p: np.ndarray, wrench: tuple,
     dx[ATT + 1] = 0.5 * (qw * wx + qy * wz - qz * wy)
     dx[ATT + 2] = 0.5 * (qw * wy - qx * wz + qz * wx)
     dx[ATT + 3] = 0.5 * (qw * wz + qx * wy - qy * wx)
-    ix, iy, iz = p[P.IX], p[P.IY], p[P.IZ]
+    ix, iy, iz = p[prm.IX], p[prm.IY], p[prm.IZ]
     # Body torque (x, y, z) is (τ2, τ1, τ3): τ1 pitches about y, τ2 rolls about x.
     dx[RATE] = (wrench[2] - (iz - iy) * wy * wz) / ix
     dx[RATE + 1] = (wrench[1] - (ix - iz) * wz * wx) / iy
@@ -82,7 +82,7 @@ def _paper(dx: np.ndarray, x: np.ndarray, p: np.ndarray, wrench: tuple, ext: tup
           math.sin(psi) * math.sin(theta) * cphi - sphi * math.cos(psi),
           math.cos(theta) * cphi)
     _translation(dx, x, p, wrench[0], zb, ext)
-    ix, iy, iz = p[P.IX], p[P.IY], p[P.IZ]
+    ix, iy, iz = p[prm.IX], p[prm.IY], p[prm.IZ]
     dx[ATT], dx[ATT + 1], dx[ATT + 2], dx[ATT + 3] = dphi, dtheta, dpsi, 0.0
     dx[RATE + 1] = (wrench[1] + (iz - ix) * dphi * dpsi) / iy  # eq. (1d)
     dx[RATE] = (wrench[2] + (iy - iz) * dtheta * dpsi) / ix  # eq. (1e)
@@ -100,8 +100,8 @@ def derivative(dx: np.ndarray, x: np.ndarray, voltage: np.ndarray, p: np.ndarray
     else:
         _paper(dx, x, p, wrench, ext)
     for i in range(4):
-        target = p[P.KV] * min(max(voltage[i], 0.0), p[P.VMAX])  # the voltage limiter
-        dx[ROTOR + i] = (target - x[ROTOR + i]) / p[P.TAU]
+        target = p[prm.KV] * min(max(voltage[i], 0.0), p[prm.VMAX])  # the voltage limiter
+        dx[ROTOR + i] = (target - x[ROTOR + i]) / p[prm.TAU]
 
 
 @njit(cache=True)
@@ -212,8 +212,8 @@ class Plant:
         else:
             x[:, ATT + 2] = yaw
         if hovering:
-            weight = self.params[:, P.MASS] * self.params[:, P.GRAVITY]
-            x[:, ROTOR:] = np.sqrt(weight / 4.0 / self.params[:, P.KF])[:, None]
+            weight = self.params[:, prm.MASS] * self.params[:, prm.GRAVITY]
+            x[:, ROTOR:] = np.sqrt(weight / 4.0 / self.params[:, prm.KF])[:, None]
         return x
 
     def advance(self, x: np.ndarray, voltage: np.ndarray, t: float, steps: int) -> None:

@@ -14,8 +14,13 @@ from quad_core.mixer import allocation_matrix
 from quad_core.types import ControlCommand, ReferenceSample, VehicleState
 from quad_smc import smc
 from quad_smc.differentiator import command_filter
-from quad_smc.gains import (SynthesisBounds, Uncertainty, gain_check, switching_gain_bounds,
-                            warn_low_gains)
+from quad_smc.gains import (
+    SynthesisBounds,
+    Uncertainty,
+    gain_check,
+    switching_gain_bounds,
+    warn_low_gains,
+)
 from quad_smc.reaching import LAWS
 
 #: Batches at least this large run on all cores.

@@ -16,6 +16,7 @@ from typing import ClassVar, Protocol
 
 import numpy as np
 from numpy.polynomial import polynomial as poly
+
 from quad_core.config import spec
 from quad_core.types import ReferenceSample
 

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+
 from quad_core.config import ConfigError, parse
 from quad_smc.trajectory import (
     HelixConfig,

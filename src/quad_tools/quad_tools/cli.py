@@ -74,7 +74,8 @@ def _headline(result: dict) -> str:
              f"RMSE {mm(result['rmse_m'])}, max error after settle {mm(result['max_error_m'])}, "
              f"diverged: {result['diverged']}"]
     failed = [c for c, row in result['gain_check'].items() if not row['ok']]
-    lines.append(f"gain check: {'all channels hold' if not failed else 'fails for ' + ', '.join(failed)}")
+    verdict = 'fails for ' + ', '.join(failed) if failed else 'all channels hold'
+    lines.append(f'gain check: {verdict}')
     for d in result['disturbances']:
         lines.append(f"impulse {d['peak_n']:g} N on {d['axis']} at {d['t']:g} s: peak error "
                      f"{mm(d['peak_error_m'])}, recovery {d['recovery_s']} s")

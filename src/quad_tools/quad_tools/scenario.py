@@ -1,4 +1,4 @@
-"""Scenarios (``config/scenarios/*.yaml``): airframe, plant, controller, trajectory, disturbances."""
+"""Scenarios (``config/scenarios/*.yaml``): airframe, plant, controller, trajectory, forces."""
 
 from __future__ import annotations
 
