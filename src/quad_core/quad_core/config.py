@@ -106,10 +106,13 @@ def _convert_union(args: tuple, value: Any, meta: Mapping[str, Any], source: str
     if len(present) == 1:
         return _convert(present[0], value, meta, source, key)
     members = {a.KIND: a for a in present}
-    if not isinstance(value, Mapping) or value.get('type') not in members:
-        got = value.get('type') if isinstance(value, Mapping) else value
-        raise ConfigError(f"{source}: {key}.type: must be one of {', '.join(members)}, "
-                          f'got {got!r}')
+    kinds = ', '.join(members)
+    if not isinstance(value, Mapping):
+        raise ConfigError(f'{source}: {key}: must be a mapping with a type key ({kinds}), '
+                          f'got {value!r}')
+    tag = value.get('type')
+    if not isinstance(tag, str) or tag not in members:
+        raise ConfigError(f'{source}: {key}.type: must be one of {kinds}, got {tag!r}')
     body = {k: v for k, v in value.items() if k != 'type'}
     return parse(members[value['type']], body, source, key)
 
@@ -121,7 +124,7 @@ def parse(cls: type[T], data: Any, source: str, where: str = '') -> T:
         raise ConfigError(f'{prefix} must be a mapping, got {type(data).__name__}')
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(data) - set(fields))
+    unknown = sorted(set(data) - set(fields), key=str)
     if unknown:
         key = f'{where}.{unknown[0]}' if where else unknown[0]
         raise ConfigError(f"{source}: {key}: unknown key (allowed: {', '.join(fields)})")

@@ -102,15 +102,30 @@ def _position_channel(c: np.ndarray, a: int, pos: np.ndarray, vel: np.ndarray, r
 
 
 @njit(cache=True)
+def _finite(pos: np.ndarray, vel: np.ndarray, euler: np.ndarray, rates: np.ndarray) -> bool:
+    for a in range(3):
+        if not (math.isfinite(pos[a]) and math.isfinite(vel[a]) and math.isfinite(euler[a])
+                and math.isfinite(rates[a])):
+            return False
+    return True
+
+
+@njit(cache=True)
 def control_step(c: np.ndarray, pos: np.ndarray, vel: np.ndarray, euler: np.ndarray,
                  rates: np.ndarray, ref: np.ndarray, filt: np.ndarray, integral: np.ndarray,
                  out: np.ndarray) -> None:
-    """One vehicle: eq. (6)–(11), (4) and the inverse of (2).
+    """One vehicle: eq. (6)–(11), (4) and the inverse of (2); a non-finite state gives 0 V.
 
     ``ref`` is (x_d, ẋ_d, ẍ_d, ψ_d, ψ̇_d, ψ̈_d) as 12 values. ``out`` receives
     voltage (4), rotor speed (4), wrench (F, τ1, τ2, τ3), attitude setpoint (φ_d, θ_d, ψ_d) and
     the six sliding surfaces: 21 values.
     """
+    if not _finite(pos, vel, euler, rates):
+        # Motors off, and the filters and integrals untouched so one bad sample does not
+        # poison the commands that follow it.
+        out[:8] = 0.0
+        out[8:] = np.nan
+        return
     s = out[15:21]
     fx = _position_channel(c, 0, pos, vel, ref, s, integral)
     fy = _position_channel(c, 1, pos, vel, ref, s, integral)

@@ -39,7 +39,12 @@ def run_sim(scenario_arg: str, out: Path, samples: int | None, seed: int) -> dic
     scenario, path = load_scenario(scenario_arg)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter('always')
-        setup = prepare(scenario)
+        try:
+            setup = prepare(scenario)
+        except ConfigError:
+            raise
+        except ValueError as exc:  # checks across the scenario and the files it names
+            raise ConfigError(f'{path}: {exc}') from exc
     for w in caught:
         print(f'warning: {w.message}', file=sys.stderr)
     nominal = setup.nominal

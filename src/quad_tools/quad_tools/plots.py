@@ -104,7 +104,8 @@ def write_plots(rec: Recording, folder: Path) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     rec = rec.every(max(1, len(rec.t) // MAX_POINTS))
     paths = []
-    for name, draw in FIGURES.items():
-        paths.append(folder / f'{name}.png')
-        draw(rec, paths[-1])
+    with np.errstate(invalid='ignore'):  # a diverged run's NaNs are drawn as gaps
+        for name, draw in FIGURES.items():
+            paths.append(folder / f'{name}.png')
+            draw(rec, paths[-1])
     return paths

@@ -54,7 +54,8 @@ def monte_carlo_summary(metrics: BatchMetrics, seed: int) -> dict[str, Any]:
     """The batch distribution of the maximum error after settle."""
     err = np.where(metrics.diverged, np.inf, metrics.max_error)
     return {'samples': metrics.n, 'seed': seed, 'diverged': int(metrics.diverged.sum()),
-            'max_error_m': {'max': _finite(np.max(err)), 'p95': _finite(np.percentile(err, 95)),
+            'max_error_m': {'max': _finite(np.max(err)),
+                            'p95': _finite(np.percentile(err, 95, method='higher')),
                             'median': _finite(np.median(err))}}
 
 

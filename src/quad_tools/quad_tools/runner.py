@@ -74,6 +74,10 @@ class Setup:
 def prepare(scenario: Scenario) -> Setup:
     """Load the airframe and preset and build the controller for the scenario's trajectory."""
     nominal = load_airframe(scenario.airframe)
+    if scenario.plant_step_s > nominal.propulsion.time_constant_s:
+        raise ValueError(f'plant_step_s: must be at most the motor time constant '
+                         f'{nominal.propulsion.time_constant_s:g} s of {nominal.name} for a '
+                         f'stable RK4 step, got {scenario.plant_step_s:g}')
     trajectory = build_trajectory(scenario.trajectory)
     v_bar, a_bar = trajectory.bounds(scenario.duration_s)
     controller = build_smc(load_preset(scenario.controller), nominal, scenario.uncertainty,
