@@ -268,9 +268,7 @@ def test_tagged_union_member_choice_is_checked(tmp_path):
         load_scenario(path)
 
 
-# LIBRARY BUG (reported): a `type:` that is a list or mapping is unhashable, so the tagged union
-# lookup `value.get('type') not in members` raises TypeError instead of a ConfigError, and
-# `quad sim` dies with a traceback instead of exit code 2.
+# A `type:` that is a list or mapping is unhashable: still a ConfigError, so `quad sim` exits 2.
 @pytest.mark.parametrize('tag', [['helix'], {'helix': None}])
 def test_tagged_union_with_an_unhashable_type_is_a_config_error(tmp_path, tag):
     path = write(tmp_path, changed(SCENARIO, trajectory={'type': tag}))
@@ -278,8 +276,7 @@ def test_tagged_union_with_an_unhashable_type_is_a_config_error(tmp_path, tag):
         load_scenario(path)
 
 
-# LIBRARY BUG (reported): unknown keys are sorted before reporting, so a file with both a number
-# key and a string key that are unknown raises TypeError ('<' between int and str).
+# Unknown keys of mixed types (a number and a string) are still reported, not a TypeError.
 def test_unknown_keys_of_mixed_types_are_a_config_error(tmp_path):
     data = changed(AIRFRAME)
     data[3] = 'x'

@@ -169,9 +169,8 @@ def test_a_non_finite_state_never_gives_a_non_finite_voltage(index, bad):
     assert np.all(np.isfinite(cmd.rotor_speed))
 
 
-# LIBRARY BUG (reported): one non-finite velocity sample turns θ_d, φ_d into NaN, and the command
-# filter keeps that NaN in its state for good. Every later command is then NaN, which the limiter
-# maps to 0 V: the motors stay off even when the state is finite again, until reset().
+# One non-finite state sample must not poison the command filter: once the state is finite
+# again, the motors come back.
 def test_one_non_finite_sample_does_not_cut_the_motors_for_good():
     ctrl = controller()
     ref = hover_reference()
