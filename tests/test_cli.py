@@ -150,6 +150,7 @@ def test_the_headline_is_printed(tmp_path, capsys, no_plots):
 def test_out_dir_is_replaced(tmp_path, no_plots):
     out = tmp_path / 'out'
     (out / 'plots').mkdir(parents=True)
+    (out / 'report.json').write_text('{}')  # a previous run's output
     (out / 'stale.txt').write_text('old')
     (out / 'plots' / 'old.png').write_bytes(b'x')
     path = short_scenario(tmp_path, 'paper_helix', 'replace')
@@ -316,3 +317,13 @@ def test_non_finite_numbers_are_written_as_null(tmp_path):
     data = strict_json(report_path)
     assert data['rmse_m'] is None and data['max_error_m'] is None
     assert data['disturbances'] == [{'peak_error_m': None, 'recovery_s': 1.5}]
+
+
+def test_out_that_is_not_a_previous_run_is_refused(tmp_path, capsys):
+    path = short_scenario(tmp_path, 'paper_helix', 'short')
+    precious = tmp_path / 'precious'
+    precious.mkdir()
+    (precious / 'notes.txt').write_text('keep me')
+    assert cli.main(['sim', str(path), '--out', str(precious)]) == cli.BAD_INPUT
+    assert 'refusing to replace' in capsys.readouterr().err
+    assert (precious / 'notes.txt').read_text() == 'keep me'

@@ -34,6 +34,16 @@ def progress_printer(label: str) -> Callable[[float], None]:
     return show
 
 
+def replace_output(out: Path) -> None:
+    """Create ``out``, replacing a previous run's output; never an unrelated folder."""
+    if out.exists():
+        if out.is_dir() and any(out.iterdir()) and not (out / 'report.json').is_file():
+            raise ConfigError(f'--out {out}: exists and is not a previous run (no report.json); '
+                              'refusing to replace it')
+        shutil.rmtree(out) if out.is_dir() else out.unlink()
+    out.mkdir(parents=True)
+
+
 def run_sim(scenario_arg: str, out: Path, samples: int | None, seed: int) -> dict:
     """Run a scenario (optionally as a Monte Carlo batch) and write everything to ``out``."""
     scenario, path = load_scenario(scenario_arg)
@@ -63,9 +73,7 @@ def run_sim(scenario_arg: str, out: Path, samples: int | None, seed: int) -> dic
                             progress=progress_printer(path.stem))
     result = report.build_report(setup, path.stem, report.vehicle_summary(metrics, 0), rec,
                                  monte_carlo)
-    if out.exists():
-        shutil.rmtree(out)
-    out.mkdir(parents=True)
+    replace_output(out)
     report.write_report(result, out / 'report.json')
     report.write_timeseries(rec, out / 'timeseries.csv')
     plots.write_plots(rec, out / 'plots')
