@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from quad_core.jit import serial_and_parallel
 from quad_core.rotation import euler_from_quat, euler_rates_from_body, quat_from_euler
 from quad_core.types import VehicleState
 from quad_sim import params as prm
@@ -162,16 +163,14 @@ def _advance(x: np.ndarray, voltage: np.ndarray, p: np.ndarray, forces: np.ndarr
         _advance_one(x[i], voltage[i], p[i], forces, t, dt, steps, model, ground)
 
 
-_advance_serial = njit(cache=True)(_advance)
-_advance_parallel = njit(cache=True, parallel=True)(_advance)
+_advance_serial, _advance_parallel = serial_and_parallel(_advance)
 #: Batches at least this large run on all cores.
 PARALLEL_FROM = 64
 
 
-@njit(cache=True)
 def _observe(x: np.ndarray, model: int, pos: np.ndarray, vel: np.ndarray, euler: np.ndarray,
              rates: np.ndarray) -> None:
-    for i in range(x.shape[0]):
+    for i in prange(x.shape[0]):
         pos[i] = x[i, POS:POS + 3]
         vel[i] = x[i, VEL:VEL + 3]
         if model == PAPER:
@@ -183,6 +182,9 @@ def _observe(x: np.ndarray, model: int, pos: np.ndarray, vel: np.ndarray, euler:
         euler[i, 0], euler[i, 1], euler[i, 2] = roll, pitch, yaw
         rates[i, 0], rates[i, 1], rates[i, 2] = euler_rates_from_body(
             roll, pitch, x[i, RATE], x[i, RATE + 1], x[i, RATE + 2])
+
+
+_observe_serial, _observe_parallel = serial_and_parallel(_observe)
 
 
 @dataclass
@@ -226,5 +228,6 @@ class Plant:
         """The true state as a controller sees it (Euler angles and Euler rates)."""
         out = np.empty((x.shape[0], 12))
         pos, vel, euler, rates = out[:, 0:3], out[:, 3:6], out[:, 6:9], out[:, 9:12]
-        _observe(x, MODELS[self.model], pos, vel, euler, rates)
+        run = _observe_parallel if x.shape[0] >= PARALLEL_FROM else _observe_serial
+        run(x, MODELS[self.model], pos, vel, euler, rates)
         return VehicleState(pos, vel, euler, rates)

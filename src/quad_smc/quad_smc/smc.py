@@ -11,6 +11,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from quad_core.jit import serial_and_parallel
 from quad_core.mixer import voltage_limiter
 from quad_core.rotation import wrap_angle
 from quad_smc.reaching import SUPER_TWISTING, sign, switching_term
@@ -164,5 +165,4 @@ def _control_batch(c: np.ndarray, pos: np.ndarray, vel: np.ndarray, euler: np.nd
         control_step(c, pos[i], vel[i], euler[i], rates[i], ref, filt[i], integral[i], out[i])
 
 
-control_serial = njit(cache=True)(_control_batch)
-control_parallel = njit(cache=True, parallel=True)(_control_batch)
+control_serial, control_parallel = serial_and_parallel(_control_batch)

@@ -102,7 +102,7 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
     plant = Plant(sc.plant, params.pack(airframes), schedule(sc.disturbances), sc.plant_step_s,
                   sc.ground_contact)
     x = _initial_state(setup, plant)
-    n, period = len(airframes), 1.0 / sc.control_rate_hz
+    n, period, substeps = len(airframes), 1.0 / sc.control_rate_hz, sc.substeps
     times = np.arange(round(sc.duration_s * sc.control_rate_hz)) * period
     refs = setup.trajectory.sample(times)
     metrics = BatchMetrics(n, sc.settle_s, sc.divergence_m)
@@ -118,7 +118,7 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
             metrics.update(t, state.position, ref.position, state.euler[:, 2], float(ref.yaw))
             if rec is not None:
                 _store(rec, k, state, cmd)
-            plant.advance(x, cmd.voltage, t, sc.substeps)
+            plant.advance(x, cmd.voltage, t, substeps)
             if progress is not None and k % report_every == 0:
                 progress(k / len(times))
     return metrics, rec
