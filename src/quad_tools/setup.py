@@ -30,5 +30,6 @@ setup(
     maintainer_email='maintainers@quad-smc.dev',
     description='Scenario runner, metrics, reports and plots for the quadrotor SMC suite.',
     license='Apache-2.0',
-    entry_points={'console_scripts': ['quad = quad_tools.cli:main']},
+    entry_points={'console_scripts': ['quad = quad_tools.cli:main',
+                                      'recorder_node = quad_tools.recorder_node:main']},
 )

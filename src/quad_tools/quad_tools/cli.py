@@ -14,6 +14,7 @@ import numpy as np
 
 from quad_core.config import ConfigError
 from quad_tools import plots, report, sampling
+from quad_tools.bag.cli import main_bag
 from quad_tools.runner import prepare, simulate
 from quad_tools.scenario import load_scenario
 
@@ -107,6 +108,7 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument('--out', type=Path, required=True, help='output folder (replaced)')
     sim.add_argument('--samples', type=int, help='Monte Carlo: parameter sets to draw')
     sim.add_argument('--seed', type=int, default=0, help='Monte Carlo seed')
+    sub.add_parser('bag', help='bag tools: quad bag repair BAG', add_help=False)
     demo = sub.add_parser('demo', help='the README demo: config/scenarios/demo.yaml')
     demo.add_argument('--out', type=Path, default=Path('runs/demo'))
     return parser
@@ -114,6 +116,9 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns 0 when the run completes (diverged or not), 2 on bad input."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ['bag']:
+        return main_bag(argv[1:])
     args = _parser().parse_args(argv)
     if args.command == 'demo':
         args.scenario, args.samples, args.seed = 'demo', None, 0

@@ -1,0 +1,203 @@
+"""``recorder``: record topics into a rosbag2-compatible bag (a thin node over ``quad_tools.bag``).
+
+Each configured topic's type and QoS are learnt from its publishers on the graph; topics that
+have none within ``discovery_timeout_s`` are reported and left out. Messages are recorded raw
+(serialized CDR, no deserialization), with the middleware's receive and send times. SIGINT or
+SIGTERM closes the bag and logs a summary line ``summary: {json}``.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import (
+    InvalidTopicNameException,
+    ParameterException,
+    ParameterUninitializedException,
+)
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (
+    QoSDurabilityPolicy,
+    QoSHistoryPolicy,
+    QoSProfile,
+    QoSReliabilityPolicy,
+)
+from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
+
+from quad_tools.bag.metadata import qos_dict
+from quad_tools.bag.reader import message_class
+from quad_tools.bag.writer import BagWriter
+
+#: Exit codes: bad parameters or bag path, and no configured topic found on the graph.
+BAD_INPUT, NO_TOPICS = 2, 1
+POLL_PERIOD_S = 0.1
+
+
+def offered_qos(profile: QoSProfile) -> dict[str, Any]:
+    """A publisher's QoS (as the graph reports it) as an ``offered_qos_profiles`` entry."""
+    return qos_dict(
+        history=profile.history.name.lower(), depth=profile.depth,
+        reliability=profile.reliability.name.lower(),
+        durability=profile.durability.name.lower(),
+        deadline_ns=profile.deadline.nanoseconds, lifespan_ns=profile.lifespan.nanoseconds,
+        liveliness=profile.liveliness.name.lower(),
+        liveliness_lease_duration_ns=profile.liveliness_lease_duration.nanoseconds,
+        avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions)
+
+
+def subscription_qos(offers: Sequence[QoSProfile], depth: int) -> QoSProfile:
+    """A request every publisher can serve (rosbag2's rule): reliable / transient_local only
+    when all publishers offer it, else best effort (SensorDataQoS-compatible) / volatile."""
+    reliable = all(p.reliability == QoSReliabilityPolicy.RELIABLE for p in offers)
+    latched = all(p.durability == QoSDurabilityPolicy.TRANSIENT_LOCAL for p in offers)
+    return QoSProfile(
+        history=QoSHistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=QoSReliabilityPolicy.RELIABLE if reliable
+        else QoSReliabilityPolicy.BEST_EFFORT,
+        durability=QoSDurabilityPolicy.TRANSIENT_LOCAL if latched
+        else QoSDurabilityPolicy.VOLATILE)
+
+
+def default_bag_path() -> str:
+    """rosbag2's default bag name: ``rosbag2_YYYY_MM_DD-HH_MM_SS`` in the working folder."""
+    return time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
+
+
+class ConfigError(ValueError):
+    """A parameter value the recorder cannot work with."""
+
+
+class Recorder(Node):
+    """Subscribe (raw) to the configured topics once they have publishers; write a bag."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('recorder', **kwargs)
+        self._declare_parameters()
+        get = self.get_parameter
+        try:
+            topics = [self.resolve_topic_name(t) for t in get('topics').value]
+        except ParameterUninitializedException:
+            topics = []
+        if not topics:
+            raise ConfigError('parameter topics: no topic given (e.g. -p topics:="[/a, /b]")')
+        self.bag_path = Path(get('bag_path').value or default_bag_path())
+        self.writer = BagWriter(self.bag_path, flush_interval_s=get('flush_interval_s').value)
+        self.pending = list(dict.fromkeys(topics))
+        self.finished = Future()
+        #: Set (e.g. from a signal handler) to stop at the next tick; the Future is not
+        #: signal-safe (it takes a lock).
+        self.stop_requested = False
+        self._depth = get('queue_depth').value
+        self._deadline = time.monotonic() + get('discovery_timeout_s').value
+        self._subscriptions_by_topic: dict[str, Any] = {}
+        self.create_timer(POLL_PERIOD_S, self._tick)
+        self.get_logger().info(f'recording into {self.bag_path}; waiting for publishers on '
+                               f'{", ".join(self.pending)}')
+
+    def _declare_parameters(self) -> None:
+        def desc(text: str, **ranges: Any) -> ParameterDescriptor:
+            return ParameterDescriptor(description=text, **ranges)
+        positive = FloatingPointRange(from_value=0.0, to_value=3600.0)
+        self.declare_parameter('bag_path', '', desc(
+            'bag folder to create (must not exist); empty: rosbag2_<date>-<time>'))
+        self.declare_parameter('topics', Parameter.Type.STRING_ARRAY, desc(
+            'topics to record; each one\'s type and QoS come from its publishers'))
+        self.declare_parameter('discovery_timeout_s', 10.0, desc(
+            'topics with no publisher by then are left out', floating_point_range=[positive]))
+        self.declare_parameter('flush_interval_s', 0.5, desc(
+            'close the MCAP chunk in progress at least this often (what a crash can lose)',
+            floating_point_range=[positive]))
+        self.declare_parameter('queue_depth', 1000, desc(
+            'subscription history depth (keep_last)',
+            integer_range=[IntegerRange(from_value=1, to_value=100000)]))
+
+    def _tick(self) -> None:
+        if self.stop_requested and not self.finished.done():
+            self.finished.set_result(0)
+        self.writer.tick()
+        if self.pending:
+            self._discover()
+
+    def _discover(self) -> None:
+        for topic in list(self.pending):
+            infos = self.get_publishers_info_by_topic(topic)
+            types = sorted({i.topic_type for i in infos})
+            if len(types) == 1:
+                self._subscribe(topic, types[0], [i.qos_profile for i in infos])
+            elif len(types) > 1:
+                self.get_logger().error(f'{topic}: publishers disagree on the type {types}; '
+                                        'not recording it')
+                self.pending.remove(topic)
+        if self.pending and time.monotonic() >= self._deadline:
+            self.get_logger().error(f'no publisher within discovery_timeout_s on '
+                                    f'{", ".join(self.pending)}; not recording them')
+            self.pending.clear()
+            if not self._subscriptions_by_topic:
+                self.finished.set_result(NO_TOPICS)
+
+    def _subscribe(self, topic: str, type_name: str, offers: list[QoSProfile]) -> None:
+        qos = subscription_qos(offers, self._depth)
+        self.writer.add_topic(topic, type_name, [offered_qos(q) for q in offers])
+        callback = functools.partial(self._on_message, topic)
+        self._subscriptions_by_topic[topic] = self.create_subscription(
+            message_class(type_name), topic, callback, qos, raw=True)
+        self.pending.remove(topic)
+        self.get_logger().info(f'{topic}: recording {type_name} '
+                               f'({qos.reliability.name.lower()}, publishers: {len(offers)})')
+
+    def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
+        received = info.get('received_timestamp') or time.time_ns()
+        self.writer.write(topic, data, received, info.get('source_timestamp') or received,
+                          info.get('publication_sequence_number') or 0)
+
+    def close(self) -> dict[str, int]:
+        """Close the bag and log the per-topic counts (``summary: {json}``)."""
+        counts = self.writer.close()
+        self.get_logger().info(f'closed {self.bag_path}: {sum(counts.values())} messages; '
+                               f'summary: {json.dumps(counts, sort_keys=True)}')
+        return counts
+
+
+def run(node: Recorder) -> int:
+    """Spin until SIGINT/SIGTERM (or discovery failure), then close the bag; the exit code."""
+    def request_stop(signum: int, frame: object) -> None:
+        node.stop_requested = True
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, request_stop)
+    try:
+        rclpy.spin_until_future_complete(node, node.finished)
+    except ExternalShutdownException:
+        pass
+    finally:
+        node.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return node.finished.result() if node.finished.done() else 0
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point (``ros2 run quad_tools recorder_node`` / ``python -m``)."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = Recorder()
+    except (ConfigError, FileExistsError, ParameterException, InvalidTopicNameException) as exc:
+        print(f'recorder: error: {exc}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return BAD_INPUT
+    return run(node)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
