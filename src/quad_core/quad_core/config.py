@@ -67,6 +67,8 @@ def _convert(tp: Any, value: Any, meta: Mapping[str, Any], source: str, key: str
     where = f'{source}: {key}'
     origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp):
+        if isinstance(value, str) and hasattr(tp, 'SHORTHAND'):
+            value = {tp.SHORTHAND: value}  # e.g. `sensing: ideal` for `sensing: {mode: ideal}`
         return parse(tp, value, source, key)
     if origin is typing.Union or origin is types.UnionType:
         return _convert_union(typing.get_args(tp), value, meta, source, key)

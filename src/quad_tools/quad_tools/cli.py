@@ -70,8 +70,9 @@ def run_sim(scenario_arg: str, out: Path, samples: int | None, seed: int) -> dic
         worst = int(np.argmax(np.where(batch.diverged, np.inf, batch.max_error)))
         monte_carlo['worst'] = {'index': worst, **vars(draws[worst])}
         airframes = [draws[worst].apply(nominal)]
-    metrics, rec = simulate(setup, airframes, record=True,
-                            progress=progress_printer(path.stem))
+        rows = (np.array([worst]), samples)
+    metrics, rec = simulate(setup, airframes, record=True, progress=progress_printer(path.stem),
+                            sensor_rows=None if samples is None else rows)
     result = report.build_report(setup, path.stem, report.vehicle_summary(metrics, 0), rec,
                                  monte_carlo)
     replace_output(out)

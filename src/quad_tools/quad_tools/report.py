@@ -66,7 +66,7 @@ def build_report(setup: Setup, name: str, summary: dict[str, Any], rec: Recordin
     report = {'scenario': name, 'controller': setup.controller.name, 'plant': sc.plant,
               'duration_s': sc.duration_s, 'settle_s': sc.settle_s, **summary,
               'gain_check': setup.controller.gain_check,
-              'disturbances': disturbance_response(setup, rec)}
+              'disturbances': disturbance_response(setup, rec), 'sensing': rec.sensing}
     if monte_carlo is not None:
         report['monte_carlo'] = monte_carlo
     return report

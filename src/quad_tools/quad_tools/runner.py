@@ -7,7 +7,7 @@ only, so memory does not grow with N × steps).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -17,7 +17,9 @@ from quad_core.types import ControlCommand, Controller, ReferenceSample, Vehicle
 from quad_sim import params
 from quad_sim.disturbance import schedule
 from quad_sim.plant import Plant
+from quad_sim.sensors import SensorSuite
 from quad_smc.controller import build_smc, load_preset
+from quad_smc.estimator import StateEstimator
 from quad_smc.trajectory import Trajectory, build_trajectory
 from quad_tools.metrics import BatchMetrics
 from quad_tools.scenario import Scenario
@@ -33,6 +35,9 @@ class Recording:
     reference: ReferenceSample
     #: (T, 21) voltage (4), rotor speed (4), wrench (4), attitude setpoint (3), surfaces (6).
     command: np.ndarray
+    #: The sensing block of report.json: mode, and with realistic sensing the seconds the
+    #: estimate was stale and the samples the estimator rejected.
+    sensing: dict = field(default_factory=lambda: {'mode': 'ideal'})
 
     position = property(lambda self: self.state[:, 0:3])
     velocity = property(lambda self: self.state[:, 3:6])
@@ -58,7 +63,7 @@ class Recording:
         """Every step-th sample, for plotting long runs."""
         pick = slice(None, None, step)
         return Recording(self.t[pick], self.state[pick], self.reference.at(pick),
-                         self.command[pick])
+                         self.command[pick], self.sensing)
 
 
 @dataclass
@@ -94,14 +99,56 @@ def _initial_state(setup: Setup, plant: Plant) -> np.ndarray:
                                hovering=True)
 
 
+class Perception:
+    """What the controller sees: the true state, or the estimator fed by the sensor models."""
+
+    def __init__(self, setup: Setup, plant: Plant, x: np.ndarray,
+                 rows: np.ndarray | None = None, batch: int | None = None) -> None:
+        sc = setup.scenario
+        self.realistic = sc.sensing.mode == 'realistic'
+        n = x.shape[0]
+        self.stale_steps = np.zeros(n, dtype=int)
+        if self.realistic:
+            self.sensors = SensorSuite(sc.sensing, plant, sc.control_rate_hz, batch=batch,
+                                       rows=rows)
+            self.estimator = StateEstimator(sc.estimator, n, setup.nominal.gravity_m_s2, 0.0,
+                                            plant.observe(x))
+
+    def see(self, t: float, x: np.ndarray, truth: VehicleState) -> VehicleState:
+        """Feed the sensor samples due at t to the estimator and return its estimate."""
+        if not self.realistic:
+            return truth
+        readings = self.sensors.step(t, x)
+        for s in readings.imu:
+            self.estimator.imu(s.t, s.gyro, s.accel)
+        for frame in readings.mocap:
+            self.estimator.mocap(frame.stamp, frame.position, frame.quaternion, frame.valid)
+        self.stale_steps += self.estimator.stale
+        return self.estimator.state()
+
+    def summary(self, index: int, period_s: float) -> dict:
+        """The sensing block of report.json for one vehicle."""
+        if not self.realistic:
+            return {'mode': 'ideal'}
+        rejected = {k: int(v[index]) for k, v in self.estimator.rejected.items()}
+        return {'mode': 'realistic', 'stale_s': float(self.stale_steps[index] * period_s),
+                'rejected': rejected}
+
+
 def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
-             progress: Callable[[float], None] | None = None
+             progress: Callable[[float], None] | None = None,
+             sensor_rows: tuple[np.ndarray, int] | None = None
              ) -> tuple[BatchMetrics, Recording | None]:
-    """Fly ``len(airframes)`` vehicles (their true parameters) through the scenario."""
+    """Fly ``len(airframes)`` vehicles (their true parameters) through the scenario.
+
+    Metrics and the recording are of the true state; the controller sees ``Perception``.
+    ``sensor_rows`` (rows, batch size) replays the sensor noise those rows had in a batch.
+    """
     sc = setup.scenario
     plant = Plant(sc.plant, params.pack(airframes), schedule(sc.disturbances), sc.plant_step_s,
                   sc.ground_contact)
     x = _initial_state(setup, plant)
+    perception = Perception(setup, plant, x, *(sensor_rows or (None, None)))
     n, period, substeps = len(airframes), 1.0 / sc.control_rate_hz, sc.substeps
     times = np.arange(round(sc.duration_s * sc.control_rate_hz)) * period
     refs = setup.trajectory.sample(times)
@@ -112,15 +159,17 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
     report_every = max(1, len(times) // 100)
     with np.errstate(all='ignore'):  # diverging vehicles overflow; they are flagged, not fatal
         for k, t in enumerate(times):
-            state = plant.observe(x)
+            truth = plant.observe(x)
             ref = refs.at(k)
-            cmd = setup.controller.update(t, state, ref)
-            metrics.update(t, state.position, ref.position, state.euler[:, 2], float(ref.yaw))
+            cmd = setup.controller.update(t, perception.see(t, x, truth), ref)
+            metrics.update(t, truth.position, ref.position, truth.euler[:, 2], float(ref.yaw))
             if rec is not None:
-                _store(rec, k, state, cmd)
+                _store(rec, k, truth, cmd)
             plant.advance(x, cmd.voltage, t, substeps)
             if progress is not None and k % report_every == 0:
                 progress(k / len(times))
+    if rec is not None:
+        rec.sensing = perception.summary(0, period)
     return metrics, rec
 
 

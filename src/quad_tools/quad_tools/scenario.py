@@ -9,6 +9,8 @@ from quad_core import config
 from quad_core.airframe import Airframe
 from quad_core.config import spec
 from quad_sim.disturbance import Disturbance
+from quad_sim.sensors import Sensing
+from quad_smc.estimator import EstimatorConfig
 from quad_smc.gains import Uncertainty
 from quad_smc.trajectory import TrajectoryConfig
 
@@ -53,8 +55,11 @@ class Scenario:
     #: The ranges Monte Carlo samples draw from, and gain synthesis covers.
     uncertainty: Uncertainty = spec(Uncertainty())
     true_params: TrueParams = spec(TrueParams())
-    #: What the controller sees. 'ideal' is the true state.
-    sensing: str = spec('ideal', choices=('ideal',))
+    #: What the controller sees: the true state ('ideal'), or the estimate from the IMU and
+    #: mocap models ('realistic').
+    sensing: Sensing = spec(Sensing())
+    #: The onboard state estimator, with realistic sensing.
+    estimator: EstimatorConfig = spec(EstimatorConfig())
     #: A 3D error above this (or a non-finite state) counts as diverged.
     divergence_m: float = spec(1.0, low=0.0, low_open=True, unit='m')
 
@@ -64,9 +69,23 @@ class Scenario:
             raise ValueError(f'plant_step_s: must divide the control period '
                              f'1/{self.control_rate_hz:g} Hz into whole steps, '
                              f'got {self.plant_step_s:g} s')
+        if self.sensing.mode == 'realistic':
+            self._check_sensing()
         if self.settle_s >= self.duration_s:
             raise ValueError(f'settle_s: must be below duration_s ({self.duration_s:g} s), '
                              f'got {self.settle_s:g}')
+
+    def _check_sensing(self) -> None:
+        for name, rate in (('imu', self.sensing.imu.rate_hz),
+                           ('mocap', self.sensing.mocap.rate_hz)):
+            if rate > self.control_rate_hz * (1 + 1e-9):
+                raise ValueError(f'sensing.{name}.rate_hz: must be at most control_rate_hz '
+                                 f'({self.control_rate_hz:g} Hz), got {rate:g}')
+        window = self.estimator.history_length / self.sensing.imu.rate_hz
+        if window <= self.sensing.mocap.latency_s:
+            raise ValueError(f'estimator.history_length: {self.estimator.history_length} IMU '
+                             f'samples ({window:g} s) must span the mocap latency '
+                             f'{self.sensing.mocap.latency_s:g} s')
 
     @property
     def substeps(self) -> int:

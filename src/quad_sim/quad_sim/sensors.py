@@ -1,0 +1,293 @@
+"""Sensor models: a strapdown IMU and a motion-capture (Vicon) pose stream, batched over vehicles.
+
+The IMU measures body rates ω (gyro) and the specific force f = Rᵀ (a − g) in the body frame
+(accelerometer; g = (0, 0, −g), so a vehicle at rest reads +g on body z), each with white noise
+and a bias drawn per vehicle at start plus an optional random walk. The mocap system captures
+position and attitude with white noise and delivers each frame ``latency_s`` after its capture;
+a dropped frame is never delivered. Defaults are those of a Vicon room and of the ADIS16448 IMU
+that RotorS' Pelican model carries (``rotors_gazebo_plugins/gazebo_imu_plugin.h``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+from numba import njit
+
+from quad_core.config import spec
+from quad_core.rotation import body_rates_from_euler, quat_from_euler
+from quad_sim import params as prm
+from quad_sim.plant import ATT, MODELS, PAPER, POS, RATE, STATE_SIZE, VEL, Plant, derivative
+
+#: Stamps closer than this are the same instant, s.
+TIME_EPS = 1e-9
+
+
+# --- configuration -------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ImuConfig:
+    """A MEMS IMU; noise is the per-sample standard deviation at ``rate_hz``.
+
+    Defaults: ADIS16448 (RotorS) densities 3.39e-4 rad/s/√Hz and 4.0e-3 m/s²/√Hz times √500 Hz;
+    turn-on bias σ 8.7e-3 rad/s and 0.196 m/s²; bias random walks 3.88e-5 rad/s²/√Hz and
+    6.0e-3 m/s³/√Hz.
+    """
+
+    rate_hz: float = spec(500.0, low=1.0, high=10000.0, unit='Hz')
+    gyro_noise_rad_s: float = spec(7.6e-3, low=0.0, high=10.0, unit='rad/s')
+    gyro_bias_rad_s: float = spec(8.7e-3, low=0.0, high=10.0, unit='rad/s')
+    gyro_bias_walk_rad_s2: float = spec(3.88e-5, low=0.0, high=10.0, unit='rad/s/√s')
+    accel_noise_m_s2: float = spec(8.9e-2, low=0.0, high=100.0, unit='m/s²')
+    accel_bias_m_s2: float = spec(0.196, low=0.0, high=100.0, unit='m/s²')
+    accel_bias_walk_m_s3: float = spec(6.0e-3, low=0.0, high=100.0, unit='m/s²/√s')
+
+
+@dataclass(frozen=True)
+class MocapDropout:
+    """A burst of lost frames: those captured in [start_s, start_s + duration_s)."""
+
+    start_s: float = spec(low=0.0, unit='s')
+    duration_s: float = spec(low=0.0, low_open=True, high=1e5, unit='s')
+
+
+@dataclass(frozen=True)
+class MocapConfig:
+    """A Vicon-class motion-capture pose stream (sub-millimetre, a few mrad, 10 ms late)."""
+
+    rate_hz: float = spec(100.0, low=1.0, high=10000.0, unit='Hz')
+    latency_s: float = spec(0.01, low=0.0, high=1.0, unit='s')
+    position_noise_m: float = spec(0.5e-3, low=0.0, high=1.0, unit='m')
+    attitude_noise_rad: float = spec(2e-3, low=0.0, high=1.0, unit='rad')
+    #: Each frame of each vehicle is lost with this probability.
+    dropout_probability: float = spec(0.0, low=0.0, high=1.0)
+    dropouts: tuple[MocapDropout, ...] = spec(())
+
+
+@dataclass(frozen=True)
+class Sensing:
+    """What the controller sees: the true state ('ideal') or estimated from sensors."""
+
+    #: A plain string sets the mode alone: ``sensing: realistic``.
+    SHORTHAND: ClassVar[str] = 'mode'
+    mode: str = spec('ideal', choices=('ideal', 'realistic'))
+    imu: ImuConfig = spec(ImuConfig())
+    mocap: MocapConfig = spec(MocapConfig())
+    seed: int = spec(0, low=0, high=2**63 - 1)
+
+
+# --- samples -------------------------------------------------------------------------------------
+
+@dataclass
+class ImuSample:
+    """One IMU sample of N vehicles at time ``t``."""
+
+    t: float
+    #: (N, 3) body rates (p, q, r), rad/s.
+    gyro: np.ndarray
+    #: (N, 3) specific force in the body frame, m/s².
+    accel: np.ndarray
+
+
+@dataclass
+class MocapSample:
+    """One mocap frame of N vehicles, captured at ``stamp`` and delivered at ``arrival``."""
+
+    stamp: float
+    arrival: float
+    #: (N, 3) world position, m.
+    position: np.ndarray
+    #: (N, 4) attitude quaternion (w, x, y, z), body to world.
+    quaternion: np.ndarray
+    #: (N,) whether each vehicle's frame was delivered (False: dropped).
+    valid: np.ndarray
+
+
+@dataclass
+class Readings:
+    """The samples due at one control step."""
+
+    imu: list[ImuSample]
+    mocap: list[MocapSample]
+
+
+# --- true signals ---------------------------------------------------------------------------------
+
+@njit(cache=True)
+def _rotate_inverse(q: tuple, v: tuple) -> tuple:
+    """Rᵀ v for the unit quaternion q = (w, x, y, z) of R."""
+    w, x, y, z = q[0], -q[1], -q[2], -q[3]
+    tx = 2.0 * (y * v[2] - z * v[1])
+    ty = 2.0 * (z * v[0] - x * v[2])
+    tz = 2.0 * (x * v[1] - y * v[0])
+    return (v[0] + w * tx + y * tz - z * ty, v[1] + w * ty + z * tx - x * tz,
+            v[2] + w * tz + x * ty - y * tx)
+
+
+@njit(cache=True)
+def _attitude(x: np.ndarray, model: int) -> tuple:
+    """The attitude quaternion and body rates (p, q, r) of one 17-entry state row."""
+    if model == PAPER:
+        roll, pitch = x[ATT], x[ATT + 1]
+        q = quat_from_euler(roll, pitch, x[ATT + 2])
+        w = body_rates_from_euler(roll, pitch, x[RATE], x[RATE + 1], x[RATE + 2])
+        return q, w
+    return (x[ATT], x[ATT + 1], x[ATT + 2], x[ATT + 3]), (x[RATE], x[RATE + 1], x[RATE + 2])
+
+
+@njit(cache=True)
+def _true_imu(x: np.ndarray, p: np.ndarray, forces: np.ndarray, t: float, model: int,
+              ground: bool, gyro: np.ndarray, accel: np.ndarray) -> None:
+    """Body rates and specific force Rᵀ (a − g) from the plant derivative, per vehicle."""
+    dx = np.empty(STATE_SIZE)
+    hold = np.zeros(4)  # the rotor lag does not enter the acceleration
+    for i in range(x.shape[0]):
+        derivative(dx, x[i], hold, p[i], forces, t, model)
+        a = (dx[VEL], dx[VEL + 1], dx[VEL + 2])
+        if ground and x[i, POS + 2] <= 0.0 and a[2] <= 0.0:
+            a = (0.0, 0.0, 0.0)  # resting on the ground: the contact force holds it
+        q, w = _attitude(x[i], model)
+        f = _rotate_inverse(q, (a[0], a[1], a[2] + p[i, prm.GRAVITY]))
+        for k in range(3):
+            gyro[i, k] = w[k]
+            accel[i, k] = f[k]
+
+
+@njit(cache=True)
+def _true_pose(x: np.ndarray, model: int, position: np.ndarray, quaternion: np.ndarray) -> None:
+    for i in range(x.shape[0]):
+        q = _attitude(x[i], model)[0]
+        for k in range(3):
+            position[i, k] = x[i, POS + k]
+        for k in range(4):
+            quaternion[i, k] = q[k]
+
+
+def true_imu(plant: Plant, x: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Noise-free (gyro, accel) of the (N, 17) plant state x at time t, each (N, 3)."""
+    gyro, accel = np.empty((x.shape[0], 3)), np.empty((x.shape[0], 3))
+    _true_imu(x, plant.params, plant.disturbances, t, MODELS[plant.model], plant.ground_contact,
+              gyro, accel)
+    return gyro, accel
+
+
+def true_pose(plant: Plant, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Noise-free world position (N, 3) and attitude quaternion (N, 4) of the plant state x."""
+    position, quaternion = np.empty((x.shape[0], 3)), np.empty((x.shape[0], 4))
+    _true_pose(x, MODELS[plant.model], position, quaternion)
+    return position, quaternion
+
+
+@njit(cache=True)
+def _perturb(quaternion: np.ndarray, noise: np.ndarray) -> None:
+    """q ← q ⊗ Exp(n) per row, for a small body-frame rotation vector n, in place."""
+    for i in range(quaternion.shape[0]):
+        nx, ny, nz = noise[i, 0], noise[i, 1], noise[i, 2]
+        angle = math.sqrt(nx * nx + ny * ny + nz * nz)
+        c = math.cos(0.5 * angle)
+        s = 0.5 if angle < 1e-12 else math.sin(0.5 * angle) / angle
+        b0, b1, b2, b3 = c, s * nx, s * ny, s * nz
+        a0, a1, a2, a3 = quaternion[i, 0], quaternion[i, 1], quaternion[i, 2], quaternion[i, 3]
+        quaternion[i, 0] = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3
+        quaternion[i, 1] = a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2
+        quaternion[i, 2] = a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1
+        quaternion[i, 3] = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
+
+
+@njit(cache=True)
+def _corrupt(signal: np.ndarray, bias: np.ndarray, walk_draw: np.ndarray, walk_std: float,
+             noise_draw: np.ndarray, noise_std: float) -> None:
+    """bias ← bias + walk; signal ← signal + bias + white noise, in place."""
+    for i in range(signal.shape[0]):
+        for k in range(signal.shape[1]):
+            bias[i, k] += walk_std * walk_draw[i, k]
+            signal[i, k] += bias[i, k] + noise_std * noise_draw[i, k]
+
+
+# --- the suite ------------------------------------------------------------------------------------
+
+class _Clock:
+    """Sample times at a fixed rate, taken at the first step at or after each one."""
+
+    def __init__(self, rate_hz: float, t0: float) -> None:
+        self.period, self.next = 1.0 / rate_hz, t0
+
+    def due(self, t: float) -> bool:
+        if t + TIME_EPS < self.next:
+            return False
+        self.next += self.period * max(1, math.floor((t - self.next) / self.period + 1 + 1e-9))
+        return True
+
+
+class SensorSuite:
+    """The IMU and mocap of N vehicles, stepped at the control rate with the true plant state.
+
+    ``batch`` and ``rows`` re-create the noise of rows ``rows`` of a batch of ``batch`` vehicles
+    (every draw is made for the whole batch), so one Monte Carlo sample re-run alone sees the
+    same noise as in its batch.
+    """
+
+    def __init__(self, sensing: Sensing, plant: Plant, step_rate_hz: float, t0: float = 0.0,
+                 batch: int | None = None, rows: np.ndarray | None = None) -> None:
+        for name, cfg in (('imu', sensing.imu), ('mocap', sensing.mocap)):
+            if cfg.rate_hz > step_rate_hz * (1 + 1e-9):
+                raise ValueError(f'{name}.rate_hz: must be at most the step rate '
+                                 f'{step_rate_hz:g} Hz, got {cfg.rate_hz:g}')
+        self.sensing, self.plant = sensing, plant
+        n = plant.params.shape[0]
+        self.batch = n if batch is None else batch
+        self.rows = np.arange(n) if rows is None else np.asarray(rows, dtype=int)
+        if self.rows.shape != (n,) or self.rows.min() < 0 or self.rows.max() >= self.batch:
+            raise ValueError(f'rows: must be {n} indices into a batch of {self.batch}')
+        imu_seed, mocap_seed = np.random.SeedSequence(sensing.seed).spawn(2)
+        self._imu_rng = np.random.default_rng(imu_seed)
+        self._mocap_rng = np.random.default_rng(mocap_seed)
+        imu = sensing.imu
+        self.gyro_bias = self._draw(self._imu_rng, imu.gyro_bias_rad_s)
+        self.accel_bias = self._draw(self._imu_rng, imu.accel_bias_m_s2)
+        self._imu_clock = _Clock(imu.rate_hz, t0)
+        self._mocap_clock = _Clock(sensing.mocap.rate_hz, t0)
+        self._last_imu_t = t0
+        self._queue: deque[MocapSample] = deque()
+
+    def _draw(self, rng: np.random.Generator, std: float, size: int = 3) -> np.ndarray:
+        """Normal draws for the whole batch, kept for this suite's rows."""
+        return std * rng.standard_normal((self.batch, size))[self.rows]
+
+    def step(self, t: float, x: np.ndarray) -> Readings:
+        """The IMU sample (if due) and the mocap frames delivered by time t."""
+        imu = [self._imu(t, x)] if self._imu_clock.due(t) else []
+        if self._mocap_clock.due(t):
+            self._capture(t, x)
+        delivered = []
+        while self._queue and self._queue[0].arrival <= t + TIME_EPS:
+            delivered.append(self._queue.popleft())
+        return Readings(imu, delivered)
+
+    def _imu(self, t: float, x: np.ndarray) -> ImuSample:
+        cfg = self.sensing.imu
+        root_dt = math.sqrt(max(t - self._last_imu_t, 0.0))
+        self._last_imu_t = t
+        z = self._imu_rng.standard_normal((self.batch, 12))[self.rows]
+        gyro, accel = true_imu(self.plant, x, t)
+        _corrupt(gyro, self.gyro_bias, z[:, 0:3], cfg.gyro_bias_walk_rad_s2 * root_dt,
+                 z[:, 6:9], cfg.gyro_noise_rad_s)
+        _corrupt(accel, self.accel_bias, z[:, 3:6], cfg.accel_bias_walk_m_s3 * root_dt,
+                 z[:, 9:12], cfg.accel_noise_m_s2)
+        return ImuSample(t, gyro, accel)
+
+    def _capture(self, t: float, x: np.ndarray) -> None:
+        cfg = self.sensing.mocap
+        position, quaternion = true_pose(self.plant, x)
+        z = self._mocap_rng.standard_normal((self.batch, 6))[self.rows]
+        position += cfg.position_noise_m * z[:, 0:3]
+        _perturb(quaternion, cfg.attitude_noise_rad * z[:, 3:6])
+        lost = self._mocap_rng.random(self.batch)[self.rows] < cfg.dropout_probability
+        lost |= any(d.start_s - TIME_EPS <= t < d.start_s + d.duration_s - TIME_EPS
+                    for d in cfg.dropouts)
+        if not lost.all():
+            self._queue.append(MocapSample(t, t + cfg.latency_s, position, quaternion, ~lost))

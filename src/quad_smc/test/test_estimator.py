@@ -1,0 +1,403 @@
+"""The mocap + IMU state estimator against the true plant: accuracy on a maneuver, latency
+compensation, dropouts and staleness, rejection of bad inputs, Euler rates, batching."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from quad_core.airframe import Airframe, load_airframe
+from quad_core.config import ConfigError, parse
+from quad_core.mixer import allocation_matrix
+from quad_core.rotation import quat_from_euler
+from quad_core.types import VehicleState
+from quad_sim import params
+from quad_sim.plant import ROTOR, Plant
+from quad_sim.sensors import (
+    ImuConfig,
+    MocapConfig,
+    MocapDropout,
+    Sensing,
+    SensorSuite,
+    true_imu,
+    true_pose,
+)
+from quad_smc.estimator import REJECTIONS, EstimatorConfig, StateEstimator
+
+
+def _config_dir() -> Path:
+    here = Path(__file__).resolve().parents[3] / 'config'
+    return here if here.is_dir() else Path(os.environ['QUAD_CONFIG_DIR'])
+
+
+PELICAN = load_airframe(_config_dir() / 'airframes' / 'pelican.yaml')
+RATE_HZ = 500.0
+STEP_S = 1e-3
+SUBSTEPS = round(1 / RATE_HZ / STEP_S)
+NOISELESS = Sensing(mode='realistic',
+                    imu=ImuConfig(gyro_noise_rad_s=0, gyro_bias_rad_s=0, gyro_bias_walk_rad_s2=0,
+                                  accel_noise_m_s2=0, accel_bias_m_s2=0, accel_bias_walk_m_s3=0),
+                    mocap=MocapConfig(position_noise_m=0, attitude_noise_rad=0))
+REALISTIC = Sensing(mode='realistic', seed=7)
+
+
+def make_plant(n: int = 1, model: str = 'rigid_body', airframe: Airframe = PELICAN) -> Plant:
+    return Plant(model, params.pack([airframe] * n), np.zeros((0, 6)), STEP_S, False)
+
+
+class Maneuver:
+    """Open-loop attitude sweeps (roll and pitch ±0.25 rad, a yaw turn) held by a PD attitude
+    loop and an altitude loop on the true state: a few m/s and several m/s² laterally."""
+
+    def __init__(self, plant: Plant, airframe: Airframe = PELICAN) -> None:
+        self.plant, self.af = plant, airframe
+        self.alloc = allocation_matrix(airframe.mixer)
+        self.J = np.array(airframe.inertia_kg_m2)
+
+    def voltage(self, t: float, x: np.ndarray) -> np.ndarray:
+        s = self.plant.observe(x)
+        w = 2 * np.pi * np.array([0.7, 0.45, 0.1])
+        ref = np.array([0.25, 0.25, 1.0]) * np.sin(w * t)
+        dref = np.array([0.25, 0.25, 1.0]) * w * np.cos(w * t)
+        err, derr = ref - s.euler, dref - s.euler_rate
+        acc = 150.0 * err + 25.0 * derr  # (φ̈, θ̈, ψ̈) wanted
+        roll, pitch = s.euler[:, 0], s.euler[:, 1]
+        fz = self.af.mass_kg * (self.af.gravity_m_s2 + 4.0 * (1.0 - s.position[:, 2])
+                                - 3.0 * s.velocity[:, 2])
+        wrench = np.stack([fz / (np.cos(roll) * np.cos(pitch)), self.J[1] * acc[:, 1],
+                           self.J[0] * acc[:, 0], self.J[2] * acc[:, 2]], axis=1)
+        lift = np.clip(wrench @ self.alloc.T, 0.0, None)
+        prop = self.af.propulsion
+        return np.sqrt(lift / prop.thrust_coefficient) / prop.kv_rad_s_per_v
+
+
+@dataclass
+class Flight:
+    """Truth and estimate at every control step (after the step's samples are applied)."""
+
+    t: np.ndarray
+    truth: np.ndarray  # (T, N, 12)
+    estimate: np.ndarray  # (T, N, 12)
+    stale: np.ndarray  # (T, N)
+    age: np.ndarray  # (T, N)
+    estimator: StateEstimator
+    delivered: list  # (arrival t, stamp) of every delivered frame
+
+    def rmse(self, cols: slice, after: float = 1.0) -> float:
+        pick = self.t >= after
+        err = self.estimate[pick, :, cols] - self.truth[pick, :, cols]
+        return float(np.sqrt(np.mean(np.sum(err ** 2, axis=-1))))
+
+
+DEFAULT = EstimatorConfig()
+
+
+def fly(sensing: Sensing = REALISTIC, config: EstimatorConfig = DEFAULT,
+        duration: float = 5.0, model: str = 'rigid_body', n: int = 1) -> Flight:
+    plant = make_plant(n, model)
+    x = plant.initial_state(np.array([0.0, 0.0, 1.0]), hovering=True)
+    pilot = Maneuver(plant)
+    suite = SensorSuite(sensing, plant, RATE_HZ)
+    est = StateEstimator(config, n, PELICAN.gravity_m_s2, 0.0, plant.observe(x))
+    times = np.arange(round(duration * RATE_HZ)) / RATE_HZ
+    truth, estimate = np.empty((len(times), n, 12)), np.empty((len(times), n, 12))
+    stale, age, delivered = np.empty((len(times), n), bool), np.empty((len(times), n)), []
+    for k, t in enumerate(times):
+        readings = suite.step(t, x)
+        for s in readings.imu:
+            est.imu(s.t, s.gyro, s.accel)
+        for m in readings.mocap:
+            est.mocap(m.stamp, m.position, m.quaternion, m.valid)
+            delivered.append((t, m.stamp))
+        truth[k], estimate[k] = _rows(plant.observe(x)), _rows(est.state())
+        stale[k], age[k] = est.stale, est.pose_age_s
+        plant.advance(x, pilot.voltage(t, x), t, SUBSTEPS)
+    return Flight(times, truth, estimate, stale, age, est, delivered)
+
+
+def _rows(s: VehicleState) -> np.ndarray:
+    return np.hstack([s.position, s.velocity, s.euler, s.euler_rate])
+
+
+POS, VEL, EUL, RATE = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
+
+
+@pytest.fixture(scope='module')
+def realistic() -> Flight:
+    return fly()
+
+
+# --- accuracy -----------------------------------------------------------------------------------
+
+def test_maneuver_is_aggressive_enough(realistic):
+    """The test trajectory moves: lateral speed above 1 m/s and attitude swings of 0.2 rad."""
+    speed = np.linalg.norm(realistic.truth[:, 0, 3:5], axis=1)
+    assert speed.max() > 1.0
+    assert np.abs(realistic.truth[:, 0, 6:8]).max() > 0.2
+    assert np.abs(realistic.truth[:, 0, 9:11]).max() > 0.5
+
+
+def test_velocity_rmse_with_realistic_sensors(realistic):
+    """Default Vicon + ADIS16448 noise and biases, 10 ms latency, after the first second:
+    velocity RMSE (3D) measured 0.0036 m/s (0.0030-0.0038 over seeds 0-4), bound 0.008 m/s;
+    position 0.39 mm (bound 1 mm); Euler angles 0.97 mrad (bound 2 mrad). Differencing the
+    mocap positions alone would give about 0.5 mm·√2 / 10 ms = 0.07 m/s."""
+    vel = realistic.rmse(VEL)
+    assert vel < 0.008, f'velocity RMSE {vel:.4f} m/s'
+    assert realistic.rmse(POS) < 1e-3, f'position RMSE {realistic.rmse(POS):.2e} m'
+    assert realistic.rmse(EUL) < 2e-3, f'attitude RMSE {realistic.rmse(EUL):.2e} rad'
+    assert np.all(np.isfinite(realistic.estimate))
+    assert not realistic.stale[1:].any()
+    assert all(v.sum() == 0 for v in realistic.estimator.rejected.values())
+
+
+def test_euler_rates_from_gyro_are_close_with_noise(realistic):
+    """Gyro noise 7.6 mrad/s per sample (13.2 mrad/s in 3D) and a bias being learned: Euler
+    rate RMSE measured 13.4 mrad/s, bound 0.02 rad/s."""
+    assert realistic.rmse(RATE) < 0.02, f'Euler rate RMSE {realistic.rmse(RATE):.4f} rad/s'
+
+
+def test_biases_are_learned():
+    """Held level at hover for 6 s, the body-frame accelerometer bias and the gyro bias
+    estimates reach the drawn biases (0.41, 0.18, 0.13 m/s² and 5, 13, 4 mrad/s): measured
+    within 0.015 m/s² and 0.6 mrad/s; bounds 0.04 m/s² and 1.5 mrad/s."""
+    plant = make_plant()
+    x = plant.initial_state(np.array([0.0, 0.0, 1.0]), hovering=True)
+    hold = x[:, ROTOR:] / PELICAN.propulsion.kv_rad_s_per_v
+    suite = SensorSuite(REALISTIC, plant, RATE_HZ)
+    est = StateEstimator(DEFAULT, 1, PELICAN.gravity_m_s2, 0.0, plant.observe(x))
+    for t in np.arange(3000) / RATE_HZ:
+        _feed(est, suite.step(t, x))
+        plant.advance(x, hold, t, SUBSTEPS)
+    assert np.abs(suite.accel_bias).max() > 0.3 and np.abs(suite.gyro_bias).max() > 0.01
+    np.testing.assert_allclose(est.accel_bias, suite.accel_bias, rtol=0, atol=0.04)
+    np.testing.assert_allclose(est.gyro_bias, suite.gyro_bias, rtol=0, atol=1.5e-3)
+
+
+def _feed(est: StateEstimator, readings) -> None:
+    for s in readings.imu:
+        est.imu(s.t, s.gyro, s.accel)
+    for m in readings.mocap:
+        est.mocap(m.stamp, m.position, m.quaternion, m.valid)
+
+
+# --- latency ------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize('latency', [0.02, 0.04])
+def test_latency_compensation_reduces_error(latency):
+    """With a 20 / 40 ms late mocap, applying each pose at its capture time and re-propagating
+    cuts the position and velocity errors at least tenfold against applying it on arrival
+    (measured at 40 ms: 0.47 mm against 48 mm, 0.0038 m/s against 0.16 m/s)."""
+    sensing = dataclasses.replace(REALISTIC, mocap=MocapConfig(latency_s=latency))
+    on = fly(sensing, EstimatorConfig(), duration=3.0)
+    off = fly(sensing, EstimatorConfig(latency_compensation=False), duration=3.0)
+    for cols in (POS, VEL):
+        assert on.rmse(cols) < off.rmse(cols) / 10, (cols, on.rmse(cols), off.rmse(cols))
+    assert on.rmse(POS) < 1e-3 and on.rmse(VEL) < 0.008
+
+
+def test_latency_beyond_the_history_is_rejected_as_too_old():
+    """A 50 ms latency with 10 IMU samples (18 ms) of history: every pose is too old to apply,
+    counted, and the estimate turns stale once the initial state is 0.1 s old."""
+    sensing = dataclasses.replace(NOISELESS, mocap=MocapConfig(latency_s=0.05))
+    flight = fly(sensing, EstimatorConfig(history_length=10), duration=0.4)
+    rejected = flight.estimator.rejected
+    assert rejected['mocap_too_old'][0] == len(flight.delivered) > 0
+    assert rejected['mocap_too_old'][0] == sum(rejected[k][0] for k in REJECTIONS)
+    np.testing.assert_array_equal(flight.stale[:, 0], flight.t > 0.1 + 1e-9)
+
+
+# --- dropouts and staleness ---------------------------------------------------------------------
+
+def test_dropout_keeps_predicting_and_flags_stale_after_the_timeout():
+    """A 0.3 s mocap outage mid-maneuver: the IMU carries the estimate (position drift under
+    5 mm, measured 1.5 mm; velocity error under 0.02 m/s, measured 0.006), `stale` is set
+    exactly when the newest pose is older than the 0.1 s timeout, and clears with the first
+    pose after the outage."""
+    mocap = MocapConfig(dropouts=(MocapDropout(start_s=2.0, duration_s=0.3),))
+    flight = fly(dataclasses.replace(REALISTIC, mocap=mocap), duration=3.0)
+    stamps = np.array([s for _, s in flight.delivered])
+    assert not np.any((stamps >= 2.0 - 1e-9) & (stamps < 2.3 - 1e-9))
+    # The newest delivered capture at each step (the initial state counts as one at t = 0).
+    arrivals = np.array([a for a, _ in flight.delivered])
+    newest = np.array([stamps[arrivals <= t + 1e-9].max(initial=0.0) for t in flight.t])
+    np.testing.assert_allclose(flight.age[:, 0], flight.t - newest, atol=1e-9)
+    np.testing.assert_array_equal(flight.stale[:, 0], flight.t - newest > 0.1 + 1e-9)
+    gap = (flight.t > 2.0) & (flight.t < 2.31)
+    assert flight.stale[gap, 0].any() and not flight.stale[~gap, 0].any()
+    err = flight.estimate[gap, 0] - flight.truth[gap, 0]
+    assert np.linalg.norm(err[:, POS], axis=1).max() < 5e-3
+    assert np.linalg.norm(err[:, VEL], axis=1).max() < 0.02
+    assert flight.rmse(VEL, after=2.5) < 0.008
+
+
+def test_starts_stale_and_initialises_on_the_first_pose():
+    """Without an initial state: stale with an infinite pose age until the first pose, then
+    at that pose (position to noise, attitude exact) and no longer stale."""
+    plant = make_plant()
+    x = plant.initial_state(np.array([1.0, 2.0, 3.0]), yaw=0.4, hovering=True)
+    suite = SensorSuite(NOISELESS, plant, RATE_HZ)
+    est = StateEstimator(EstimatorConfig(), 1, PELICAN.gravity_m_s2)
+    hold = x[:, ROTOR:] / PELICAN.propulsion.kv_rad_s_per_v
+    seen = False
+    for t in np.arange(20) / RATE_HZ:
+        readings = suite.step(t, x)
+        _feed(est, readings)
+        seen |= bool(readings.mocap)
+        assert est.stale[0] == (not seen)
+        assert np.isinf(est.pose_age_s[0]) == (not seen)
+        assert np.all(np.isfinite(_rows(est.state())))
+        plant.advance(x, hold, t, SUBSTEPS)
+    s = est.state()
+    np.testing.assert_allclose(s.position[0], [1.0, 2.0, 3.0], atol=1e-9)
+    np.testing.assert_allclose(s.euler[0], [0.0, 0.0, 0.4], atol=1e-9)
+
+
+# --- bad inputs ---------------------------------------------------------------------------------
+
+def _twins() -> tuple[StateEstimator, StateEstimator, Plant, np.ndarray]:
+    plant = make_plant()
+    x = plant.initial_state(np.array([0.0, 0.0, 1.0]), velocity=np.array([0.5, 0.0, 0.0]),
+                            hovering=True)
+    init = plant.observe(x)
+    a = StateEstimator(EstimatorConfig(), 1, PELICAN.gravity_m_s2, 0.0, init)
+    b = StateEstimator(EstimatorConfig(), 1, PELICAN.gravity_m_s2, 0.0, init)
+    return a, b, plant, x
+
+
+def test_non_finite_inputs_are_rejected_and_counted():
+    """NaN/inf in gyro, accel, stamp, position or quaternion, or a zero quaternion: counted per
+    kind, and the estimate stays bit-identical to a twin that never saw them."""
+    clean, dirty, plant, x = _twins()
+    pos, quat = true_pose(plant, x)
+    gyro, accel = true_imu(plant, x, 0.0)
+    nan_gyro, inf_accel = gyro.copy(), accel.copy()
+    nan_gyro[0, 1], inf_accel[0, 2] = np.nan, np.inf
+    for k in range(1, 60):
+        t = k / RATE_HZ
+        for est in (clean, dirty):
+            est.imu(t, gyro, accel)
+            if k % 5 == 0:
+                est.mocap(t, pos + 0.01 * t, quat)
+        if k == 10:
+            dirty.imu(t + 0.5e-3, nan_gyro, accel)
+            dirty.imu(t + 0.5e-3, gyro, inf_accel)
+            dirty.imu(np.nan, gyro, accel)
+        if k == 20:
+            bad_pos, bad_quat = pos.copy(), quat.copy()
+            bad_pos[0, 0] = np.nan
+            bad_quat[0, 3] = np.inf
+            dirty.mocap(t + 1e-3, bad_pos, quat)
+            dirty.mocap(t + 1e-3, pos, bad_quat)
+            dirty.mocap(t + 1e-3, pos, np.zeros((1, 4)))
+            dirty.mocap(np.nan, pos, quat)
+    rejected = dirty.rejected
+    assert rejected['imu_invalid'][0] == 3
+    assert rejected['mocap_invalid'][0] == 4
+    assert all(v[0] == 0 for v in clean.rejected.values())
+    assert sum(v[0] for v in rejected.values()) == 7
+    np.testing.assert_array_equal(_rows(dirty.state()), _rows(clean.state()))
+    assert np.all(np.isfinite(_rows(dirty.state())))
+
+
+def test_out_of_order_stamps_are_rejected_and_counted():
+    """An IMU sample at or before the newest IMU stamp and a pose at or before the newest pose
+    stamp are counted and ignored: the estimate matches a twin that never saw them."""
+    clean, dirty, plant, x = _twins()
+    pos, quat = true_pose(plant, x)
+    gyro, accel = true_imu(plant, x, 0.0)
+    for k in range(1, 60):
+        t = k / RATE_HZ
+        for est in (clean, dirty):
+            est.imu(t, gyro, accel)
+            if k % 5 == 0:
+                est.mocap(t - 0.006, pos + 0.01 * t, quat)
+        if k == 30:
+            dirty.imu(t, gyro + 1.0, accel)  # a repeated stamp
+            dirty.imu(t - 0.004, gyro + 1.0, accel)  # an older one
+            dirty.mocap(t - 0.006, pos + 1.0, quat)  # the pose just applied
+            dirty.mocap(t - 0.02, pos + 1.0, quat)  # an older one
+    rejected = dirty.rejected
+    assert rejected['imu_out_of_order'][0] == 2
+    assert rejected['mocap_out_of_order'][0] == 2
+    assert sum(v[0] for v in rejected.values()) == 4
+    np.testing.assert_array_equal(_rows(dirty.state()), _rows(clean.state()))
+
+
+# --- Euler rates and batching -------------------------------------------------------------------
+
+@pytest.mark.parametrize('model', ['rigid_body', 'paper'])
+def test_euler_rates_from_the_gyro_match_the_truth(model):
+    """Noise-free sensors, a pose every step with no latency, taken whole: the Euler rates
+    W(φ, θ)⁻¹ ω from the gyro equal the plant's to 1e-9 all along the maneuver."""
+    sensing = dataclasses.replace(NOISELESS, mocap=MocapConfig(
+        rate_hz=RATE_HZ, latency_s=0.0, position_noise_m=0.0, attitude_noise_rad=0.0))
+    config = EstimatorConfig(attitude_gain_per_s=1e9, gyro_bias_gain_per_s2=0.0)
+    flight = fly(sensing, config, duration=2.0, model=model)
+    assert np.abs(flight.truth[:, 0, RATE]).max() > 0.5
+    np.testing.assert_allclose(flight.estimate[:, 0, RATE], flight.truth[:, 0, RATE],
+                               rtol=0, atol=1e-9)
+    np.testing.assert_allclose(flight.estimate[:, 0, EUL], flight.truth[:, 0, EUL],
+                               rtol=0, atol=1e-9)
+
+
+def test_noise_free_velocity_is_nearly_exact():
+    """Noise-free sensors with the default latency: the trapezoidal IMU integration errs by
+    under 0.1 mm/s (measured 0.009 mm/s)."""
+    flight = fly(NOISELESS, EstimatorConfig(estimate_accel_bias=False), duration=3.0)
+    assert flight.rmse(VEL) < 1e-4, flight.rmse(VEL)
+
+
+def test_batch_rows_match_single_vehicle_runs():
+    """Three vehicles in one batch, one of them fed a NaN and its own dropout, give each the
+    same estimate as flown alone."""
+    rng = np.random.default_rng(3)
+    n, steps = 3, 200
+    gyro = 0.3 * rng.standard_normal((steps, n, 3))
+    accel = np.array([0.0, 0.0, 9.81]) + rng.standard_normal((steps, n, 3))
+    pos = np.cumsum(0.01 * rng.standard_normal((steps, n, 3)), axis=0)
+    quat = np.array([quat_from_euler(*a) for a in 0.2 * rng.standard_normal((steps * n, 3))])
+    quat = quat.reshape(steps, n, 4)
+    gyro[50, 1, 0] = np.nan
+    valid = np.ones((steps, n), bool)
+    valid[100:150, 2] = False
+    batch = StateEstimator(EstimatorConfig(), n)
+    alone = [StateEstimator(EstimatorConfig(), 1) for _ in range(n)]
+    for k in range(steps):
+        t = k / RATE_HZ
+        batch.imu(t, gyro[k], accel[k])
+        if k % 5 == 0:
+            batch.mocap(t - 0.01, pos[k], quat[k], valid[k])
+        for i, est in enumerate(alone):
+            est.imu(t, gyro[k, i:i + 1], accel[k, i:i + 1])
+            if k % 5 == 0 and valid[k, i]:
+                est.mocap(t - 0.01, pos[k, i:i + 1], quat[k, i:i + 1])
+    for i, est in enumerate(alone):
+        np.testing.assert_array_equal(_rows(batch.state())[i], _rows(est.state())[0])
+        assert batch.pose_age_s[i] == est.pose_age_s[0]
+    assert list(batch.rejected['imu_invalid']) == [0, 1, 0]
+    assert list(batch.stale) == [False, False, False]
+
+
+def test_wrong_shapes_are_refused():
+    """A sample for the wrong number of vehicles is a programming error, not a rejection."""
+    est = StateEstimator(DEFAULT, 2)
+    with pytest.raises(ValueError, match='imu'):
+        est.imu(0.1, np.zeros((1, 3)), np.zeros((1, 3)))
+    with pytest.raises(ValueError, match='mocap'):
+        est.mocap(0.1, np.zeros((2, 3)), np.zeros((2, 3)))
+
+
+def test_config_is_validated():
+    """The config rejects out-of-range values naming the key, and takes YAML mappings."""
+    cfg = parse(EstimatorConfig, {'stale_timeout_s': 0.2, 'history_length': 32}, 'est.yaml')
+    assert cfg.stale_timeout_s == 0.2 and cfg.history_length == 32
+    with pytest.raises(ConfigError, match='history_length'):
+        parse(EstimatorConfig, {'history_length': 1}, 'est.yaml')
+    with pytest.raises(ConfigError, match='position_noise_m'):
+        parse(EstimatorConfig, {'position_noise_m': 0}, 'est.yaml')
