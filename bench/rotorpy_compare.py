@@ -39,9 +39,10 @@ from types import ModuleType
 import numpy as np
 
 from quad_core.airframe import Airframe, load_airframe
+from quad_sim.scenario import TrueParams
 from quad_smc.trajectory import HelixConfig
 from quad_tools.runner import Setup, prepare, simulate
-from quad_tools.scenario import TrueParams, load_scenario
+from quad_tools.scenario import load_scenario
 
 #: Flight time of the short warm-up runs, s.
 WARM_UP_S = 0.05

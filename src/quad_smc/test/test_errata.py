@@ -21,13 +21,14 @@ from quad_core.rotation import body_rates_from_euler, quat_from_euler
 from quad_sim import params
 from quad_sim.disturbance import schedule
 from quad_sim.plant import Plant
+from quad_sim.scenario import TrueParams
 from quad_smc import smc
 from quad_smc.controller import SmcPreset, load_preset, pack_row
 from quad_smc.differentiator import command_filter, expm
 from quad_smc.gains import CHANNELS, SynthesisBounds, Uncertainty, switching_gain_bounds
 from quad_smc.reaching import LAWS, switching_term
 from quad_tools.runner import prepare, simulate
-from quad_tools.scenario import TrueParams, load_scenario
+from quad_tools.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[3]
 CONFIG = REPO / 'config'

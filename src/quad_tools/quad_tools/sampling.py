@@ -6,8 +6,8 @@ import itertools
 
 import numpy as np
 
+from quad_sim.scenario import TrueParams
 from quad_smc.gains import Uncertainty
-from quad_tools.scenario import TrueParams
 
 PARAMETERS = ('mass', 'inertia', 'drag', 'c_tau')
 
