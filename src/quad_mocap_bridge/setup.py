@@ -17,5 +17,5 @@ setup(
     maintainer_email='maintainers@quad-smc.dev',
     description='VICON-style motion capture bridge and MAVLink link to a flight controller.',
     license='Apache-2.0',
-    entry_points={'console_scripts': []},
+    entry_points={'console_scripts': ['bridge_node = quad_mocap_bridge.bridge_node:main']},
 )

@@ -20,5 +20,5 @@ setup(
         'propeller group, and impulse disturbances.'
     ),
     license='Apache-2.0',
-    entry_points={'console_scripts': []},
+    entry_points={'console_scripts': ['sim_node = quad_sim.sim_node:main']},
 )

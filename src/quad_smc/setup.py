@@ -20,5 +20,5 @@ setup(
         'reference trajectories and gain synthesis.'
     ),
     license='Apache-2.0',
-    entry_points={'console_scripts': []},
+    entry_points={'console_scripts': ['smc_node = quad_smc.smc_node:main']},
 )

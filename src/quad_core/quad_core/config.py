@@ -74,6 +74,10 @@ def _convert(tp: Any, value: Any, meta: Mapping[str, Any], source: str, key: str
         return _convert_union(typing.get_args(tp), value, meta, source, key)
     if origin is tuple:
         return _convert_tuple(typing.get_args(tp)[0], value, meta, source, key)
+    if tp is dict or origin is dict:  # passed through, for a consumer that validates it
+        if not isinstance(value, Mapping):
+            raise ConfigError(f'{where}: must be a mapping, got {value!r}')
+        return dict(value)
     if tp is float or tp is int:
         return _check_number(value, meta, tp is int, where)
     if tp is bool:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 import time
 import warnings
@@ -13,8 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from quad_core.config import ConfigError
-from quad_tools import plots, report, sampling
+from quad_tools import evaluate, plots, report, sampling
 from quad_tools.bag.cli import main_bag
+from quad_tools.fly import fly
 from quad_tools.runner import prepare, simulate
 from quad_tools.scenario import load_scenario
 
@@ -33,16 +33,6 @@ def progress_printer(label: str) -> Callable[[float], None]:
             print(f'{label}: {tenth * 10:3d} % ({time.monotonic() - start:.1f} s)',
                   file=sys.stderr, flush=True)
     return show
-
-
-def replace_output(out: Path) -> None:
-    """Create ``out``, replacing a previous run's output; never an unrelated folder."""
-    if out.exists():
-        if out.is_dir() and any(out.iterdir()) and not (out / 'report.json').is_file():
-            raise ConfigError(f'--out {out}: exists and is not a previous run (no report.json); '
-                              'refusing to replace it')
-        shutil.rmtree(out) if out.is_dir() else out.unlink()
-    out.mkdir(parents=True)
 
 
 def run_sim(scenario_arg: str, out: Path, samples: int | None, seed: int) -> dict:
@@ -75,11 +65,31 @@ def run_sim(scenario_arg: str, out: Path, samples: int | None, seed: int) -> dic
                             sensor_rows=None if samples is None else rows)
     result = report.build_report(setup, path.stem, report.vehicle_summary(metrics, 0), rec,
                                  monte_carlo)
-    replace_output(out)
+    report.replace_output(out)
     report.write_report(result, out / 'report.json')
     report.write_timeseries(rec, out / 'timeseries.csv')
     plots.write_plots(rec, out / 'plots')
     return result
+
+
+def run_fly(scenario_arg: str, out: Path) -> dict:
+    """Fly the node suite on a scenario, record it to ``out/bag`` and evaluate the bag."""
+    scenario, path = load_scenario(scenario_arg)
+    report.replace_output(out)
+    flight = fly(scenario, path, out, progress_printer(f'{path.stem} (node suite)'))
+    summary = {'outcome': flight.outcome, 'exit_codes': flight.exit_codes,
+               'wall_s': flight.wall_s, 'realtime_factor': flight.realtime_factor}
+    try:
+        ev = evaluate.evaluate_bag(out / 'bag', str(path))
+    except evaluate.EvalError as exc:  # nothing to evaluate: the flight never got going
+        result = {'scenario': path.stem, 'flight': summary, 'error': str(exc)}
+        report.write_report(result, out / 'report.json')
+        raise ConfigError(f'{path}: the flight recorded nothing to evaluate: {exc}') from exc
+    for note in ev.notes:
+        print(note, file=sys.stderr)
+    ev.report['flight'] = summary
+    evaluate.write_evaluation(ev, out)
+    return ev.report
 
 
 def _headline(result: dict) -> str:
@@ -94,6 +104,11 @@ def _headline(result: dict) -> str:
     for d in result['disturbances']:
         lines.append(f"impulse {d['peak_n']:g} N on {d['axis']} at {d['t']:g} s: peak error "
                      f"{mm(d['peak_error_m'])}, recovery {d['recovery_s']} s")
+    if 'flight' in result:
+        f = result['flight']
+        factor = f"{f['realtime_factor']:.2f}x" if f['realtime_factor'] else 'n/a'
+        lines.append(f"node suite: {f['outcome']}, {factor} real time while stepping, "
+                     f"exit codes {f['exit_codes']}")
     if 'monte_carlo' in result:
         mc = result['monte_carlo']
         lines.append(f"monte carlo: {mc['samples']} samples, {mc['diverged']} diverged, max "
@@ -110,6 +125,11 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument('--samples', type=int, help='Monte Carlo: parameter sets to draw')
     sim.add_argument('--seed', type=int, default=0, help='Monte Carlo seed')
     sub.add_parser('bag', help='bag tools: quad bag repair BAG', add_help=False)
+    evaluate.add_arguments(sub.add_parser('eval', help='report, timeseries and plots of a '
+                                                      'recorded flight (a rosbag2 bag)'))
+    fly_ = sub.add_parser('fly', help='fly the node suite in lockstep, record a bag, evaluate')
+    fly_.add_argument('scenario', help='a path, or a name in config/scenarios/')
+    fly_.add_argument('--out', type=Path, required=True, help='output folder (replaced)')
     demo = sub.add_parser('demo', help='the README demo: config/scenarios/demo.yaml')
     demo.add_argument('--out', type=Path, default=Path('runs/demo'))
     return parser
@@ -121,10 +141,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv[:1] == ['bag']:
         return main_bag(argv[1:])
     args = _parser().parse_args(argv)
+    if args.command == 'eval':
+        return evaluate.main_eval(args)
     if args.command == 'demo':
         args.scenario, args.samples, args.seed = 'demo', None, 0
     try:
-        result = run_sim(args.scenario, args.out, args.samples, args.seed)
+        if args.command == 'fly':
+            result = run_fly(args.scenario, args.out)
+        else:
+            result = run_sim(args.scenario, args.out, args.samples, args.seed)
     except (ConfigError, ValueError) as exc:
         print(f'error: {exc}', file=sys.stderr)
         return BAD_INPUT

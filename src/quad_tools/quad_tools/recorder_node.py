@@ -131,8 +131,14 @@ class Recorder(Node):
             self._discover()
 
     def _discover(self) -> None:
-        for topic in list(self.pending):
-            infos = self.get_publishers_info_by_topic(topic)
+        """Subscribe once every topic has a publisher (or at the deadline, to those that do),
+        all in one go, so that a flight started after the recorder is recorded from its
+        first message on every topic."""
+        found = {topic: self.get_publishers_info_by_topic(topic) for topic in self.pending}
+        late = time.monotonic() >= self._deadline
+        if not late and not all(found.values()):
+            return
+        for topic, infos in found.items():
             types = sorted({i.topic_type for i in infos})
             if len(types) == 1:
                 self._subscribe(topic, types[0], [i.qos_profile for i in infos])
@@ -140,7 +146,7 @@ class Recorder(Node):
                 self.get_logger().error(f'{topic}: publishers disagree on the type {types}; '
                                         'not recording it')
                 self.pending.remove(topic)
-        if self.pending and time.monotonic() >= self._deadline:
+        if self.pending and late:
             self.get_logger().error(f'no publisher within discovery_timeout_s on '
                                     f'{", ".join(self.pending)}; not recording them')
             self.pending.clear()

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from quad_core.config import ConfigError
 from quad_sim.disturbance import Impulse
 from quad_tools.metrics import BatchMetrics
 from quad_tools.runner import Recording, Setup
@@ -97,3 +99,13 @@ def write_timeseries(rec: Recording, path: Path) -> None:
                              rec.ref_yaw, rec.wrench, rec.voltage, rec.attitude_setpoint,
                              rec.surface, rec.error])
     np.savetxt(path, table, delimiter=',', header=CSV_COLUMNS, comments='', fmt='%.9g')
+
+
+def replace_output(out: Path) -> None:
+    """Create ``out``, replacing a previous run's output; never an unrelated folder."""
+    if out.exists():
+        if out.is_dir() and any(out.iterdir()) and not (out / 'report.json').is_file():
+            raise ConfigError(f'--out {out}: exists and is not a previous run (no report.json); '
+                              'refusing to replace it')
+        shutil.rmtree(out) if out.is_dir() else out.unlink()
+    out.mkdir(parents=True)

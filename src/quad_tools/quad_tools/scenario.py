@@ -11,6 +11,15 @@ from quad_core.config import spec
 from quad_sim.scenario import SimScenario
 from quad_smc.scenario import SmcScenario
 
+#: What a flight records by default: enough for ``./quad eval`` and ``./quad replay``.
+DEFAULT_TOPICS = (
+    '/quad_sim/ground_truth', '/quad_sim/imu', '/vrpn_mocap/quad/pose',
+    '/quad_smc/motor_command', '/quad_smc/reference', '/quad_smc/wrench',
+    '/quad_smc/attitude_setpoint', '/quad_smc/sliding_surfaces', '/quad_smc/estimate',
+    '/quad_smc/flight_state',
+)
+NODE_NAMES = ('recorder', 'quad_mocap_bridge', 'quad_smc', 'quad_sim')
+
 
 @dataclass(frozen=True, kw_only=True)
 class Scenario(SimScenario, SmcScenario):
@@ -24,6 +33,10 @@ class Scenario(SimScenario, SmcScenario):
                                              unit='m')
     #: A 3D error above this (or a non-finite state) counts as diverged.
     divergence_m: float = spec(1.0, low=0.0, low_open=True, unit='m')
+    #: ``./quad fly``: the topics the recorder writes to the bag.
+    record: tuple[str, ...] = spec(DEFAULT_TOPICS)
+    #: ``./quad fly``: extra parameters per node, by node name (each node validates its own).
+    nodes: dict[str, dict] | None = spec(None)
 
     def __post_init__(self) -> None:
         substeps = round(1.0 / self.control_rate_hz / self.plant_step_s)
@@ -33,6 +46,9 @@ class Scenario(SimScenario, SmcScenario):
                              f'got {self.plant_step_s:g} s')
         if self.sensing.mode == 'realistic':
             self._check_sensing()
+        unknown = sorted(set(self.nodes or {}) - set(NODE_NAMES))
+        if unknown:
+            raise ValueError(f"nodes.{unknown[0]}: unknown node (allowed: {', '.join(NODE_NAMES)})")
         if self.settle_s >= self.duration_s:
             raise ValueError(f'settle_s: must be below duration_s ({self.duration_s:g} s), '
                              f'got {self.settle_s:g}')

@@ -1,0 +1,114 @@
+"""ROS parameters declared from a config dataclass: one spec, for YAML files and for nodes.
+
+Each field of a flat config dataclass becomes a parameter with a descriptor: its unit and range
+from :func:`quad_core.config.spec`, enforced by ROS both in a params file (the node fails naming
+the parameter) and at run time (the set is refused). Fields listed in ``RUNTIME`` may be set
+while the node runs; the others are read-only.
+"""
+
+from __future__ import annotations
+
+import array
+import dataclasses
+import typing
+from typing import Any, TypeVar
+
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from quad_core.config import ConfigError, parse
+
+T = TypeVar('T')
+
+
+def _descriptor(f: dataclasses.Field, runtime: bool) -> ParameterDescriptor:
+    meta = f.metadata
+    unit = f" [{meta['unit']}]" if meta.get('unit') else ''
+    choices = f" (one of {', '.join(meta['choices'])})" if meta.get('choices') else ''
+    desc = ParameterDescriptor(description=f'{f.name}{unit}{choices}', read_only=not runtime)
+    low, high = meta.get('low'), meta.get('high')
+    if low is not None and high is not None and f.type in ('float', float):
+        desc.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                        to_value=float(high))]
+    elif low is not None and high is not None and f.type in ('int', int):
+        desc.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+    return desc
+
+
+#: The ROS type of a required (default-less) parameter.
+_TYPES = {str: Parameter.Type.STRING, float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER,
+          bool: Parameter.Type.BOOL, tuple[str, ...]: Parameter.Type.STRING_ARRAY,
+          tuple[float, ...]: Parameter.Type.DOUBLE_ARRAY}
+
+
+def _default(f: dataclasses.Field) -> Any:
+    value = f.default
+    return list(value) if isinstance(value, tuple) else value
+
+
+def _declare_fields(node: Node, cls: type, prefix: str, runtime: set[str]) -> dict[str, Any]:
+    """Declare the fields of ``cls`` (nested dataclasses as dotted names); their values."""
+    hints = typing.get_type_hints(cls)
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        name = prefix + f.name
+        if dataclasses.is_dataclass(hints[f.name]):
+            values[f.name] = _declare_fields(node, hints[f.name], name + '.', runtime)
+            continue
+        f.type = hints[f.name]
+        default = _default(f)
+        if f.default is dataclasses.MISSING or default == []:  # ROS cannot infer the type
+            default = _TYPES[hints[f.name]]
+        param = node.declare_parameter(name, default, _descriptor(f, name in runtime))
+        value = param.value
+        if value is not None:  # a required parameter left unset is reported by parse()
+            values[f.name] = list(value) if isinstance(value, (list, tuple, array.array)) \
+                else value
+    return values
+
+
+def declare(node: Node, cls: type[T]) -> T:
+    """Declare every field of ``cls`` on ``node`` and return the validated config.
+
+    Raises ConfigError naming the parameter when a value is out of its range.
+    """
+    runtime = set(getattr(cls, 'RUNTIME', ()))
+    config = parse(cls, _declare_fields(node, cls, '', runtime),
+                   f'node {node.get_name()} parameters')
+    node.add_on_set_parameters_callback(lambda ps: _on_set(node, cls, ps))
+    return config
+
+
+def _current(node: Node, cls: type, prefix: str = '') -> dict[str, Any]:
+    hints = typing.get_type_hints(cls)
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        name = prefix + f.name
+        if dataclasses.is_dataclass(hints[f.name]):
+            out[f.name] = _current(node, hints[f.name], name + '.')
+        else:
+            value = node.get_parameter(name).value
+            out[f.name] = list(value) if isinstance(value, (list, tuple, array.array)) else value
+    return out
+
+
+def _on_set(node: Node, cls: type, changes: list) -> SetParametersResult:
+    """Refuse a run-time set that the config's own validation rejects."""
+    values = _current(node, cls)
+    for p in changes:
+        *path, leaf = p.name.split('.')
+        target = values
+        for key in path:
+            target = target.get(key, {})
+        target[leaf] = list(p.value) if isinstance(p.value, (list, tuple, array.array)) else p.value
+    try:
+        parse(cls, values, 'set')
+    except ConfigError as exc:
+        return SetParametersResult(successful=False, reason=str(exc))
+    return SetParametersResult(successful=True)

@@ -1,0 +1,1 @@
+"""Motion capture bridge: pose conditioning and the ROS node that republishes vrpn_mocap-style."""

@@ -1,0 +1,257 @@
+"""``ros2 run quad_sim sim_node``: the plant over DDS, in real time or in lockstep.
+
+Each control period it publishes ``/clock``, the ground truth, its emulated mocap and the IMU,
+all stamped with the simulation time, then integrates the plant under the latest motor command.
+In lockstep it advances only once the command computed for the current step has arrived
+(matched by ``header.stamp``); it re-sends an unanswered step, and past ``lockstep_timeout_s``
+it reports the controller lost and exits: it never hangs.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, JointState
+
+from quad_core import messages as m
+from quad_core.airframe import load_airframe
+from quad_core.config import ConfigError, spec
+from quad_core.params import declare
+from quad_core.scenario import load_sections
+from quad_sim import params
+from quad_sim.disturbance import PULSE, schedule
+from quad_sim.plant import ROTOR, Plant
+from quad_sim.scenario import SimScenario
+from quad_sim.sensors import SensorSuite, true_imu, true_pose
+
+#: Reliable with a deep history, so that a recorder that lags behind is never starved.
+RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+#: Exit codes: the controller stopped answering in lockstep; bad parameters or scenario.
+CONTROLLER_LOST, BAD_INPUT = 3, 2
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """The node's parameters; the plant itself comes from the scenario file."""
+
+    RUNTIME = ('impulse_width_s', 'lockstep_timeout_s')
+    scenario: str = spec()
+    start_position: tuple[float, ...] = spec((0.0, 0.0, 0.0), low=-1e4, high=1e4, length=3,
+                                             unit='m')
+    start_velocity: tuple[float, ...] = spec((0.0, 0.0, 0.0), low=-100.0, high=100.0,
+                                             length=3, unit='m/s')
+    start_yaw_rad: float = spec(0.0, low=-3.2, high=3.2, unit='rad')
+    #: Start with the rotors at hover speed (in the air); otherwise stopped.
+    start_hovering: bool = spec(False)
+    lockstep: bool = spec(True)
+    lockstep_timeout_s: float = spec(5.0, low=0.01, high=600.0, unit='s')
+    #: In lockstep, re-send an unanswered step after this long (best-effort topics may drop).
+    resend_s: float = spec(0.2, low=0.001, high=60.0, unit='s')
+    #: Width of the half-sine impulses injected on /quad_sim/disturbance.
+    impulse_width_s: float = spec(0.1, low=1e-3, high=10.0, unit='s')
+    #: In lockstep, hold the IMU of a step until the bridge has relayed its mocap frame here,
+    #: so the controller sees the same samples every run; empty: do not wait.
+    mocap_echo_topic: str = spec('/vrpn_mocap/quad/pose')
+    #: Publish /clock every this many steps (the nodes' clocks need less than the loop rate).
+    clock_every: int = spec(5, low=1, high=1000)
+    #: In lockstep, start once the controller publishes commands and this many nodes (the
+    #: recorder, a controller on ground truth) subscribe to the ground truth.
+    start_subscribers: int = spec(1, low=0, high=100)
+    #: In lockstep, also wait for a subscriber on each of these topics (what is recorded).
+    start_topics: tuple[str, ...] = spec(())
+
+
+class SimNode(Node):
+    """Thin wrapper: parameters, topics and timing around the plant and sensor models."""
+
+    def __init__(self) -> None:
+        super().__init__('quad_sim')
+        self.cfg: SimParams = declare(self, SimParams)
+        self.scenario: SimScenario = load_sections(SimScenario, self.cfg.scenario)
+        sc, cfg = self.scenario, self.cfg
+        true = sc.true_params.apply(load_airframe(sc.airframe))
+        self.plant = Plant(sc.plant, params.pack([true]), schedule(sc.disturbances),
+                           sc.plant_step_s, sc.ground_contact)
+        self.x = self.plant.initial_state(np.asarray(cfg.start_position),
+                                          np.asarray(cfg.start_velocity), cfg.start_yaw_rad,
+                                          cfg.start_hovering)
+        self.voltage = self.x[:, ROTOR:ROTOR + 4] / self.plant.params[0, params.KV]
+        self.sensors = SensorSuite(sc.sensing, self.plant, sc.control_rate_hz)
+        self.period = 1.0 / sc.control_rate_hz
+        self.k, self.bad_commands = 0, 0
+        self._sent: list = []
+        self._held_imu: list = []
+        self._echo_ns: int | None = None
+        self._sent_wall = self._resent_wall = self._first_wall = time.monotonic()
+        self._interfaces()
+        if cfg.lockstep:
+            self.create_timer(0.01, self._watchdog)
+        else:
+            self.create_timer(self.period, self._realtime_tick)
+
+    def _interfaces(self) -> None:
+        self.pub_clock = self.create_publisher(Clock, '/clock', RELIABLE)
+        self.pub_truth = self.create_publisher(Odometry, '/quad_sim/ground_truth', RELIABLE)
+        self.pub_imu = self.create_publisher(Imu, '/quad_sim/imu', qos_profile_sensor_data)
+        self.pub_mocap = self.create_publisher(PoseStamped, '/quad_sim/mocap/pose',
+                                               qos_profile_sensor_data)
+        self.create_subscription(JointState, '/quad_smc/motor_command', self._on_command,
+                                 RELIABLE)
+        self.create_subscription(WrenchStamped, '/quad_sim/disturbance', self._on_impulse,
+                                 RELIABLE)
+        if self.cfg.lockstep and self.cfg.mocap_echo_topic:
+            self.create_subscription(PoseStamped, self.cfg.mocap_echo_topic, self._on_echo,
+                                     qos_profile_sensor_data)
+
+    @property
+    def t(self) -> float:
+        return self.k * self.period
+
+    # --- one step ---------------------------------------------------------------------------
+
+    def _messages(self) -> tuple[list, list, list]:
+        """(always, mocap, imu) messages of this step."""
+        t, x = self.t, self.x
+        position, quaternion = true_pose(self.plant, x)
+        gyro, accel = true_imu(self.plant, x, t)
+        truth = m.odometry_msg(t, position[0], quaternion[0], x[0, 3:6], gyro[0])
+        readings = self.sensors.step(t, x)
+        if self.scenario.sensing.mode == 'ideal':  # true values, at the sensors' rates
+            mocap = [m.pose_msg(t, position[0], quaternion[0])] if readings.mocap else []
+            imu = [m.imu_msg(t, gyro[0], accel[0])] if readings.imu else []
+        else:
+            mocap = [m.pose_msg(f.stamp, f.position[0], f.quaternion[0])
+                     for f in readings.mocap if f.valid[0]]
+            imu = [m.imu_msg(s.t, s.gyro[0], s.accel[0]) for s in readings.imu]
+        always = [(self.pub_truth, truth)]
+        if self.k % self.cfg.clock_every == 0:
+            always.append((self.pub_clock, Clock(clock=m.to_time(t))))
+        return always, [(self.pub_mocap, msg) for msg in mocap], \
+            [(self.pub_imu, msg) for msg in imu]
+
+    def _publish_step(self) -> None:
+        always, mocap, imu = self._messages()
+        for pub, msg in always + mocap:
+            pub.publish(msg)
+        self._sent = always + mocap + imu
+        self._sent_wall = self._resent_wall = time.monotonic()
+        if self.cfg.lockstep and self.cfg.mocap_echo_topic and mocap:
+            self._held_imu = imu
+            self._echo_ns = m.stamp_ns(mocap[-1][1].header.stamp)
+        else:
+            self._release(imu)
+
+    def _release(self, imu: list) -> None:
+        for pub, msg in imu:
+            pub.publish(msg)
+        self._held_imu, self._echo_ns = [], None
+
+    def _advance(self) -> None:
+        self.plant.advance(self.x, self.voltage, self.t, self.scenario.substeps)
+        self.k += 1
+        tenth = int(10 * self.t / self.scenario.duration_s)
+        if tenth > int(10 * (self.t - self.period) / self.scenario.duration_s):
+            self.get_logger().info(f'progress: {10 * tenth} % (t = {self.t:.1f} s)')
+        if self.k == 1:
+            self._first_wall = time.monotonic()
+        if self.t >= self.scenario.duration_s - 1e-9:
+            wall = time.monotonic() - self._first_wall
+            self.get_logger().info(f'done: {self.t:.3f} s simulated in {wall:.3f} s '
+                                   f'(realtime_factor: {self.t / max(wall, 1e-9):.3f})')
+            raise SystemExit(0)
+
+    def _realtime_tick(self) -> None:
+        self._publish_step()
+        self._advance()
+
+    def _ready(self) -> bool:
+        """The controller publishes commands, and every listed topic has its subscriber (the
+        recorder), so the flight is recorded from its first message."""
+        own = {'/quad_smc/motor_command', '/quad_sim/disturbance', self.cfg.mocap_echo_topic}
+        return (self.count_publishers('/quad_smc/motor_command') > 0
+                and self.pub_truth.get_subscription_count() >= self.cfg.start_subscribers
+                and all(self.count_subscribers(t) > int(t in own)
+                        for t in self.cfg.start_topics))
+
+    def _watchdog(self) -> None:
+        """Lockstep: start once the controller listens; re-send; give up past the timeout."""
+        if not self._sent:
+            if self._ready():
+                self._publish_step()
+            return
+        now = time.monotonic()
+        if now - self._sent_wall > self.cfg.lockstep_timeout_s:
+            self.get_logger().error(f'controller lost: no motor command for t = {self.t:.3f} s '
+                                    f'within {self.cfg.lockstep_timeout_s:g} s')
+            raise SystemExit(CONTROLLER_LOST)
+        if now - self._resent_wall > self.cfg.resend_s:
+            self.get_logger().warn(f'no answer for t = {self.t:.3f} s: re-sending',
+                                   throttle_duration_sec=1.0)
+            for pub, msg in self._sent:
+                pub.publish(msg)
+            self._resent_wall = now
+
+    # --- inputs -----------------------------------------------------------------------------
+
+    def _on_echo(self, msg: PoseStamped) -> None:
+        if self._echo_ns is not None and m.stamp_ns(msg.header.stamp) == self._echo_ns:
+            self._release(self._held_imu)
+
+    def _on_command(self, msg: JointState) -> None:
+        voltage = m.from_motor(msg)
+        if voltage is None:
+            self.bad_commands += 1
+            self.get_logger().warn(f'dropped a malformed or non-finite motor command '
+                                   f'({self.bad_commands} so far)', throttle_duration_sec=1.0)
+            return
+        self.voltage = voltage[None, :]
+        if self.cfg.lockstep and m.stamp_ns(msg.header.stamp) == m.stamp_ns(m.to_time(self.t)):
+            self._advance()
+            self._publish_step()
+
+    def _on_impulse(self, msg: WrenchStamped) -> None:
+        """A half-sine impulse from now on, peaking at the message's force (world frame, N)."""
+        f = msg.wrench.force
+        force = np.array([f.x, f.y, f.z])
+        if not np.all(np.isfinite(force)):
+            self.get_logger().warn('dropped a non-finite disturbance')
+            return
+        row = np.array([[PULSE, self.t, self.cfg.impulse_width_s, *force]])
+        self.plant.disturbances = np.vstack([self.plant.disturbances, row])
+        self.get_logger().info(f'impulse {force.tolist()} N, {self.cfg.impulse_width_s:g} s, '
+                               f'at t = {self.t:.3f} s')
+
+
+def main(args: list[str] | None = None) -> int:
+    """Spin until the scenario's duration, a lost controller, or Ctrl-C."""
+    rclpy.init(args=args)
+    node, code = None, 0
+    try:
+        node = SimNode()
+        rclpy.spin(node)
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    except (ConfigError, InvalidParameterValueException) as exc:
+        print(f'quad_sim: error: {exc}', file=sys.stderr)
+        code = BAD_INPUT
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,254 @@
+"""``ros2 run quad_smc smc_node``: the onboard controller.
+
+It subscribes to the mocap pose and the IMU (SensorDataQoS), runs the estimator, the flight
+states and the SMC, and publishes motor commands stamped with the state they were computed
+from. In lockstep it computes once per simulator step, on the step's IMU sample (or its ground
+truth); in real time, on a timer at the control rate.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped, QuaternionStamped, WrenchStamped
+from nav_msgs.msg import Odometry, Path
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import Imu, JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from quad_core import messages as m
+from quad_core.config import ConfigError, spec
+from quad_core.params import declare
+from quad_core.rotation import euler_from_quat, euler_rates_from_body, quat_from_euler
+from quad_core.scenario import load_sections
+from quad_core.types import VehicleState
+from quad_smc.flight import FlightConfig, FlightState
+from quad_smc.onboard import Onboard, Step
+from quad_smc.scenario import SmcScenario
+
+#: Reliable with a deep history, so that a recorder that lags behind is never starved.
+RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+SURFACES = ['s_x', 's_y', 's_z', 's_theta', 's_phi', 's_psi']
+COMMANDS = ('arm', 'takeoff', 'start_mission', 'hold', 'land', 'disarm', 'kill')
+BAD_INPUT = 2
+
+
+@dataclass(frozen=True)
+class SmcParams:
+    """The node's parameters; the controller and mission come from the scenario file."""
+
+    scenario: str = spec()
+    #: 'estimator' (pose + IMU) or 'ground_truth' (simulation only: /quad_sim/ground_truth).
+    state_source: str = spec('estimator', choices=('estimator', 'ground_truth'))
+    #: With the estimator in simulation: start it from the first ground-truth message, as
+    #: the headless runner does, instead of from the first pose.
+    initialize_from_truth: bool = spec(False)
+    #: Flight state at start: 'mission' flies at once (simulation), 'disarmed' waits for arm.
+    initial_state: str = spec('disarmed', choices=('disarmed', 'mission'))
+    lockstep: bool = spec(False)
+    pose_topic: str = spec('/vrpn_mocap/quad/pose')
+    imu_topic: str = spec('/quad_sim/imu')
+    path_rate_hz: float = spec(2.0, low=0.1, high=50.0, unit='Hz')
+    #: Publish the wrench, setpoint, surfaces and estimate every this many control steps (the
+    #: motor command and the reference go out every step).
+    telemetry_every: int = spec(1, low=1, high=1000)
+    flight: FlightConfig = spec(FlightConfig())
+
+
+class SmcNode(Node):
+    """Thin wrapper around :class:`quad_smc.onboard.Onboard`."""
+
+    def __init__(self) -> None:
+        super().__init__('quad_smc')
+        self.cfg: SmcParams = declare(self, SmcParams)
+        self.scenario = load_sections(SmcScenario, self.cfg.scenario)
+        self.onboard = Onboard(self.scenario, self.cfg.flight,
+                               self.cfg.state_source == 'estimator',
+                               FlightState(self.cfg.initial_state))
+        self.dropped = {'pose': 0, 'imu': 0, 'truth': 0}
+        self._paths = (Path(), Path())
+        self._interfaces()
+
+    def _interfaces(self) -> None:
+        cfg = self.cfg
+        pub = self.create_publisher
+        self.pub_motor = pub(JointState, '/quad_smc/motor_command', RELIABLE)
+        self.pub_wrench = pub(WrenchStamped, '/quad_smc/wrench', RELIABLE)
+        self.pub_attitude = pub(QuaternionStamped, '/quad_smc/attitude_setpoint', RELIABLE)
+        self.pub_reference = pub(PoseStamped, '/quad_smc/reference', RELIABLE)
+        self.pub_surfaces = pub(JointState, '/quad_smc/sliding_surfaces', RELIABLE)
+        self.pub_estimate = pub(Odometry, '/quad_smc/estimate', RELIABLE)
+        self.pub_state = pub(String, '/quad_smc/flight_state', LATCHED)
+        self.pub_paths = (pub(Path, '/quad_smc/path/desired', RELIABLE),
+                          pub(Path, '/quad_smc/path/actual', RELIABLE))
+        if cfg.state_source == 'estimator':
+            self._pose_sub = self.create_subscription(PoseStamped, cfg.pose_topic,
+                                                      self._on_pose, qos_profile_sensor_data)
+            self.create_subscription(Imu, cfg.imu_topic, self._on_imu, qos_profile_sensor_data)
+        if cfg.state_source == 'ground_truth' or cfg.initialize_from_truth:
+            self.create_subscription(Odometry, '/quad_sim/ground_truth', self._on_truth,
+                                     RELIABLE)
+        for name in COMMANDS:
+            self.create_service(Trigger, f'~/{name}', self._service(name))
+        if not cfg.lockstep:
+            self.create_timer(1.0 / self.scenario.control_rate_hz, self._on_timer)
+        self.create_timer(1.0 / cfg.path_rate_hz, self._publish_paths)
+        self._flight_state = None
+        self._steps = 0
+        self._initialized = False
+
+    # --- inputs -----------------------------------------------------------------------------
+
+    def _drop(self, what: str) -> None:
+        self.dropped[what] += 1
+        self.get_logger().warn(f'dropped a non-finite {what} message '
+                               f'({self.dropped[what]} so far)', throttle_duration_sec=1.0)
+
+    def _on_pose(self, msg: PoseStamped) -> None:
+        stamp, position, quaternion = m.from_pose(msg)
+        if not m.finite(position, quaternion):
+            return self._drop('pose')
+        self.onboard.on_pose(stamp, position, quaternion)
+
+    def _on_imu(self, msg: Imu) -> None:
+        t, gyro, accel = m.from_imu(msg)
+        if not m.finite(gyro, accel):
+            return self._drop('imu')
+        if self.cfg.initialize_from_truth and not self._initialized:
+            return  # the simulator re-sends this step once the ground truth has arrived
+        self.onboard.on_imu(t, gyro, accel)
+        if self.cfg.lockstep:
+            self._drain_poses()
+            self._control(t)
+
+    def _drain_poses(self) -> None:
+        """Apply every pose already delivered before computing. In lockstep the simulator
+        sends a step's pose before its IMU sample; this keeps that order whichever ready
+        subscription the executor would have served first."""
+        sub = self._pose_sub
+        with sub.handle:
+            while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+                self._on_pose(taken[0])
+
+    def _on_truth(self, msg: Odometry) -> None:
+        t, state = _truth_state(msg)
+        if not m.finite(state.position, state.velocity, state.euler, state.euler_rate):
+            return self._drop('truth')
+        if self.cfg.state_source == 'estimator':
+            if not self._initialized:
+                self.onboard.initialize(t, state)
+                self._initialized = True
+            return
+        self.onboard.on_truth(t, state)
+        if self.cfg.lockstep:
+            self._control(t)
+
+    def _on_timer(self) -> None:
+        self._control(self.get_clock().now().nanoseconds * 1e-9)
+
+    def _service(self, name: str):
+        def handle(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+            now = self.get_clock().now().nanoseconds * 1e-9
+            response.success, response.message = self.onboard.command(name, now)
+            self.get_logger().info(f'{name}: {response.message}')
+            return response
+        return handle
+
+    # --- outputs ----------------------------------------------------------------------------
+
+    def _control(self, t: float) -> None:
+        step = self.onboard.step(t)
+        self.pub_motor.publish(m.motor_msg(t, step.command.voltage[0],
+                                           step.command.rotor_speed[0]))
+        if step.reference is not None:
+            yaw_q = quat_from_euler(0.0, 0.0, float(step.reference.yaw))
+            self.pub_reference.publish(m.pose_msg(t, step.reference.position, yaw_q))
+        self._steps += 1
+        if self._steps % self.cfg.telemetry_every == 0 and step.reference is not None:
+            self._publish_telemetry(step)
+        if step.flight_state != self._flight_state:
+            self._flight_state = step.flight_state
+            self.pub_state.publish(String(data=step.flight_state.value))
+
+    def _publish_telemetry(self, step: Step) -> None:
+        t, cmd, stamp = step.t, step.command, m.to_time(step.t)
+        wrench = WrenchStamped()
+        wrench.header.stamp, wrench.header.frame_id = stamp, m.BODY
+        thrust, tau1, tau2, tau3 = (float(v) for v in cmd.wrench[0])
+        wrench.wrench.force.z = thrust
+        wrench.wrench.torque.x, wrench.wrench.torque.y, wrench.wrench.torque.z = tau2, tau1, tau3
+        self.pub_wrench.publish(wrench)
+        surfaces = JointState(name=list(SURFACES), position=[float(v) for v in cmd.surface[0]])
+        surfaces.header.stamp = stamp
+        self.pub_surfaces.publish(surfaces)
+        state = step.state
+        attitude = quat_from_euler(*(float(v) for v in state.euler[0]))
+        self.pub_estimate.publish(m.odometry_msg(t, state.position[0], attitude,
+                                                 state.velocity[0], np.zeros(3)))
+        if step.reference is not None:
+            ref = step.reference
+            yaw_q = quat_from_euler(0.0, 0.0, float(ref.yaw))
+            setpoint = QuaternionStamped()
+            setpoint.header.stamp, setpoint.header.frame_id = stamp, m.WORLD
+            q = quat_from_euler(*(float(v) for v in cmd.attitude_setpoint[0]))
+            o = setpoint.quaternion
+            o.w, o.x, o.y, o.z = q
+            self.pub_attitude.publish(setpoint)
+            self._grow_paths(t, ref.position, state.position[0], yaw_q, attitude)
+
+    def _grow_paths(self, t: float, desired: np.ndarray, actual: np.ndarray, yaw_q: tuple,
+                    attitude: tuple) -> None:
+        for path, position, q in zip(self._paths, (desired, actual), (yaw_q, attitude)):
+            if path.poses and t - m.from_time(path.poses[-1].header.stamp) < 0.1:
+                continue
+            path.poses.append(m.pose_msg(t, position, q))
+            del path.poses[:-2000]
+
+    def _publish_paths(self) -> None:
+        for pub, path in zip(self.pub_paths, self._paths):
+            if path.poses:
+                path.header = path.poses[-1].header
+                pub.publish(path)
+
+
+def _truth_state(msg: Odometry) -> tuple[float, VehicleState]:
+    """Ground truth as the controller's VehicleState (Euler angles and Euler rates)."""
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    position = np.array([p.x, p.y, p.z])
+    roll, pitch, yaw = euler_from_quat(q.w, q.x, q.y, q.z)
+    v, w = msg.twist.twist.linear, msg.twist.twist.angular
+    rates = euler_rates_from_body(roll, pitch, w.x, w.y, w.z)
+    t = m.from_time(msg.header.stamp)
+    return t, VehicleState(position[None, :], np.array([[v.x, v.y, v.z]]),
+                           np.array([[roll, pitch, yaw]]), np.array([rates]))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Spin until Ctrl-C; 2 on bad parameters or a bad scenario."""
+    rclpy.init(args=args)
+    node, code = None, 0
+    try:
+        node = SmcNode()
+        rclpy.spin(node)
+    except (ConfigError, InvalidParameterValueException) as exc:
+        print(f'quad_smc: error: {exc}', file=sys.stderr)
+        code = BAD_INPUT
+    except (KeyboardInterrupt, SystemExit):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,431 @@
+"""``./quad eval BAG``: the headless runner's report, timeseries and plots of a recorded flight.
+
+Any rosbag2 bag with the configured topics works: ours, or ``ros2 bag record``'s on a real vehicle.
+The bag becomes a ``runner.Recording`` sampled at the reference's header stamps (one per control
+step), so the metrics, report, timeseries and plots are the runner's own:
+
+- pose (``Odometry`` or ``PoseStamped``): the latest pose stamped at or before each reference
+  stamp (zero-order hold); a bare pose gets velocity and Euler rates by finite differences;
+- motor command, wrench, attitude setpoint, sliding surfaces: the message with exactly that
+  stamp, else NaN (a missing topic leaves NaN columns).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import warnings
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.exceptions import McapError
+
+from quad_core.config import ConfigError
+from quad_core.rotation import euler_from_quat, euler_rates_from_body
+from quad_core.types import ReferenceSample
+from quad_tools import plots, report
+from quad_tools.bag import NotABagError, Truncation, read_messages
+from quad_tools.bag.reader import iter_raw
+from quad_tools.metrics import BatchMetrics
+from quad_tools.runner import Recording, Setup, prepare
+from quad_tools.scenario import load_scenario
+
+POSE_TOPIC = '/quad_sim/ground_truth'
+REFERENCE_TOPIC = '/quad_smc/reference'
+MOTOR_TOPIC = '/quad_smc/motor_command'
+WRENCH_TOPIC = '/quad_smc/wrench'
+ATTITUDE_TOPIC = '/quad_smc/attitude_setpoint'
+SURFACES_TOPIC = '/quad_smc/sliding_surfaces'
+
+ODOMETRY = 'nav_msgs/msg/Odometry'
+POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+ROTORS = ('rotor_1', 'rotor_2', 'rotor_3', 'rotor_4')
+SURFACES = ('s_x', 's_y', 's_z', 's_theta', 's_phi', 's_psi')
+#: Divergence threshold without a scenario (the scenario default), m.
+DIVERGENCE_M = 1.0
+#: A held pose older than this is noted on stderr, s.
+STALE_POSE_S = 0.1
+#: Exit code for bad input: an unreadable bag, a missing required topic, a bad scenario.
+BAD_INPUT = 2
+
+
+class EvalError(ValueError):
+    """The bag cannot be evaluated; the message names the bag and the topic."""
+
+
+@dataclass(frozen=True)
+class Topics:
+    """Where each stream is; ``pose`` and ``reference`` are required."""
+
+    pose: str = POSE_TOPIC
+    reference: str = REFERENCE_TOPIC
+    motor: str = MOTOR_TOPIC
+    wrench: str = WRENCH_TOPIC
+    attitude_setpoint: str = ATTITUDE_TOPIC
+    surfaces: str = SURFACES_TOPIC
+
+    def roles(self) -> dict[str, str]:
+        """Topic name → role (field name)."""
+        return {getattr(self, role): role for role in self.__dataclass_fields__}
+
+
+@dataclass
+class Series:
+    """One topic's messages as header stamps (ns) and rows of numbers."""
+
+    type: str
+    stamps: np.ndarray
+    rows: np.ndarray
+
+
+@dataclass
+class Evaluation:
+    """What ``evaluate_bag`` found: report.json's content, the recording, and notes for stderr."""
+
+    report: dict[str, Any]
+    recording: Recording
+    notes: list[str] = field(default_factory=list)
+
+
+# --- messages to rows ----------------------------------------------------------------------------
+
+def stamp_ns(msg: Any) -> int:
+    """A stamped message's header stamp in integer nanoseconds."""
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def _euler(q: Any) -> tuple[float, float, float]:
+    return euler_from_quat(q.w, q.x, q.y, q.z)
+
+
+def _xyz(v: Any) -> list[float]:
+    return [v.x, v.y, v.z]
+
+
+def _odometry(msg: Any) -> list[float]:
+    """Position, world velocity, Euler angles, Euler rates (from the body rates)."""
+    roll, pitch, yaw = _euler(msg.pose.pose.orientation)
+    rates = euler_rates_from_body(roll, pitch, *_xyz(msg.twist.twist.angular))
+    return [*_xyz(msg.pose.pose.position), *_xyz(msg.twist.twist.linear), roll, pitch, yaw,
+            *rates]
+
+
+def _pose(msg: Any) -> list[float]:
+    """Position and Euler angles."""
+    return [*_xyz(msg.pose.position), *_euler(msg.pose.orientation)]
+
+
+def _reference(msg: Any) -> list[float]:
+    """Desired position and yaw."""
+    return [*_xyz(msg.pose.position), _euler(msg.pose.orientation)[2]]
+
+
+def _by_name(names: Iterable[str], values: Iterable[float], wanted: tuple[str, ...]
+             ) -> list[float]:
+    """``values`` in the order of ``wanted`` (NaN where absent)."""
+    table = dict(zip(names, values))
+    return [float(table.get(n, math.nan)) for n in wanted]
+
+
+def _motor(msg: Any) -> list[float]:
+    """Four voltages (effort) and four target rotor speeds (velocity), by rotor name."""
+    return _by_name(msg.name, msg.effort, ROTORS) + _by_name(msg.name, msg.velocity, ROTORS)
+
+
+def _wrench(msg: Any) -> list[float]:
+    """(F, τ1 about y, τ2 about x, τ3 about z), the runner's order."""
+    f, t = msg.wrench.force, msg.wrench.torque
+    return [f.z, t.y, t.x, t.z]
+
+
+def _surfaces(msg: Any) -> list[float]:
+    return _by_name(msg.name, msg.position, SURFACES)
+
+
+#: Per role: accepted message type → row converter.
+CONVERTERS: dict[str, dict[str, Callable[[Any], list[float]]]] = {
+    'pose': {ODOMETRY: _odometry, POSE_STAMPED: _pose},
+    'reference': {POSE_STAMPED: _reference},
+    'motor': {JOINT_STATE: _motor},
+    'wrench': {'geometry_msgs/msg/WrenchStamped': _wrench},
+    'attitude_setpoint': {'geometry_msgs/msg/QuaternionStamped': lambda m: list(_euler(
+        m.quaternion))},
+    'surfaces': {JOINT_STATE: _surfaces},
+}
+REQUIRED = ('pose', 'reference')
+#: The command streams in ``Recording.command``'s column order, with their widths.
+COMMAND_WIDTHS = {'motor': 8, 'wrench': 4, 'attitude_setpoint': 3, 'surfaces': 6}
+
+
+# --- reading the bag -----------------------------------------------------------------------------
+
+def read_series(bag: str | Path, topics: Topics = Topics()
+                ) -> tuple[dict[str, Series], list[Truncation], list[str]]:
+    """Each role's series (roles without messages left out), the truncations, and notes."""
+    roles = topics.roles()
+    if len(roles) < len(topics.__dataclass_fields__):
+        raise EvalError(f'{bag}: one topic configured for two streams: {topics}')
+    cuts: list[Truncation] = []
+    raw: dict[str, tuple[str, list[int], list[list[float]]]] = {}
+    notes: list[str] = []
+    try:
+        for topic, type_name, _, msg in read_messages(bag, roles, on_truncated=cuts.append):
+            role = roles[topic]
+            convert = CONVERTERS[role].get(type_name)
+            if convert is None:
+                _wrong_type(bag, topic, role, type_name, notes)
+                continue
+            entry = raw.setdefault(role, (type_name, [], []))
+            entry[1].append(stamp_ns(msg))
+            entry[2].append(convert(msg))
+    except (NotABagError, McapError, OSError, ImportError, AttributeError) as exc:
+        raise EvalError(f'{bag}: unreadable bag: {exc}') from exc
+    series = {role: Series(t, np.array(s, dtype=np.int64), np.array(r, dtype=float))
+              for role, (t, s, r) in raw.items()}
+    return series, cuts, notes
+
+
+def _wrong_type(bag: str | Path, topic: str, role: str, type_name: str,
+                notes: list[str]) -> None:
+    accepted = ' or '.join(CONVERTERS[role])
+    message = f'{bag}: topic {topic} is {type_name}, expected {accepted}'
+    if role in REQUIRED:
+        raise EvalError(message)
+    if not any(message in n for n in notes):
+        notes.append(f'warning: {message}; its columns are left NaN')
+
+
+def bag_topics(bag: str | Path) -> list[str]:
+    """The topics that have messages in the readable part of the bag."""
+    try:
+        return sorted({c.topic for c, _, _ in iter_raw(bag, on_truncated=lambda _: None)})
+    except (NotABagError, McapError, OSError):
+        return []
+
+
+def _require(bag: str | Path, series: dict[str, Series], topics: Topics) -> None:
+    for role in REQUIRED:
+        if role not in series:
+            found = ', '.join(bag_topics(bag)) or 'none'
+            raise EvalError(f'{bag}: no messages on the {role} topic {getattr(topics, role)} '
+                            f'(required; topics with messages: {found})')
+
+
+# --- series to a recording -----------------------------------------------------------------------
+
+def _unique(s: Series) -> Series:
+    """Sorted by stamp, the first message of each stamp kept."""
+    stamps, first = np.unique(s.stamps, return_index=True)
+    return Series(s.type, stamps, s.rows[first])
+
+
+def _with_rates(pose: Series) -> np.ndarray:
+    """(n, 12) state rows of a bare pose: velocity and Euler rates by finite differences."""
+    n = len(pose.stamps)
+    position, euler = pose.rows[:, 0:3], pose.rows[:, 3:6]
+    if n < 2:
+        return np.column_stack([position, np.full((n, 3), np.nan), euler,
+                                np.full((n, 3), np.nan)])
+    t = (pose.stamps - pose.stamps[0]) * 1e-9
+    velocity = np.gradient(position, t, axis=0)
+    rates = np.gradient(np.unwrap(euler, axis=0), t, axis=0)
+    return np.column_stack([position, velocity, euler, rates])
+
+
+def hold(pose: Series, stamps: np.ndarray) -> np.ndarray:
+    """(T, 12) state at ``stamps``: the latest pose at or before each (NaN before the first)."""
+    rows = pose.rows if pose.type == ODOMETRY else _with_rates(pose)
+    index = np.searchsorted(pose.stamps, stamps, side='right') - 1
+    state = rows[np.maximum(index, 0)]
+    state[index < 0] = np.nan
+    return state
+
+
+def hold_age_s(pose_stamps: np.ndarray, stamps: np.ndarray) -> float:
+    """The oldest pose the hold uses, s (stamps at or after the first pose)."""
+    index = np.searchsorted(pose_stamps, stamps, side='right') - 1
+    return float(np.max(stamps - pose_stamps[np.maximum(index, 0)])) / 1e9
+
+
+def match(s: Series | None, stamps: np.ndarray, width: int) -> np.ndarray:
+    """(T, width) rows of the messages stamped exactly at ``stamps``; NaN elsewhere."""
+    out = np.full((len(stamps), width), np.nan)
+    if s is None:
+        return out
+    s = _unique(s)
+    index = np.clip(np.searchsorted(s.stamps, stamps), 0, len(s.stamps) - 1)
+    hit = s.stamps[index] == stamps
+    out[hit] = s.rows[index[hit]]
+    return out
+
+
+def _reference_sample(rows: np.ndarray) -> ReferenceSample:
+    """Position and yaw as recorded; the derivatives are not on the topic (NaN)."""
+    nan3, nan1 = np.full((len(rows), 3), np.nan), np.full(len(rows), np.nan)
+    return ReferenceSample(rows[:, 0:3], nan3, nan3.copy(), rows[:, 3], nan1, nan1.copy())
+
+
+def build_recording(series: dict[str, Series]) -> tuple[Recording, np.ndarray, list[str]]:
+    """The recording at the reference stamps, those stamps (ns), and notes.
+
+    t counts from the first reference stamp; samples before the first pose are dropped.
+    """
+    ref, pose = _unique(series['reference']), _unique(series['pose'])
+    notes = []
+    keep = ref.stamps >= pose.stamps[0]
+    if not keep.all():
+        notes.append(f'{int((~keep).sum())} reference samples precede the first pose and are '
+                     'not evaluated')
+    if not keep.any():
+        raise EvalError('every reference sample precedes the first pose')
+    stamps = ref.stamps[keep]
+    parts = [match(series.get(role), stamps, width) for role, width in COMMAND_WIDTHS.items()]
+    t = (stamps - ref.stamps[0]) / 1e9
+    rec = Recording(t, hold(pose, stamps), _reference_sample(ref.rows[keep]),
+                    np.column_stack(parts), {'mode': 'recorded'})
+    age = hold_age_s(pose.stamps, stamps)
+    if age > STALE_POSE_S:
+        notes.append(f'the pose is held up to {age:.3g} s old (a gap on the pose topic)')
+    return rec, stamps, notes
+
+
+def load_recording(bag: str | Path, topics: Topics = Topics()
+                   ) -> tuple[Recording, np.ndarray, list[str]]:
+    """A bag as a Recording (see the module docstring), its stamps (ns), and notes for stderr.
+
+    Raises ``EvalError`` if the bag is unreadable or a required topic has no messages.
+    """
+    series, cuts, notes = read_series(bag, topics)
+    notes += [f'warning: {cut}; evaluating what is readable' for cut in cuts]
+    _require(bag, series, topics)
+    for role in CONVERTERS:
+        topic = getattr(topics, role)
+        if role not in series and not any(f' {topic} ' in n for n in notes):
+            notes.append(f'note: no messages on {topic}; its columns are NaN')
+    try:
+        rec, stamps, more = build_recording(series)
+    except EvalError as exc:
+        raise EvalError(f'{bag}: {topics.reference}, {topics.pose}: {exc}') from exc
+    return rec, stamps, notes + [f'note: {n}' for n in more]
+
+
+# --- metrics and report --------------------------------------------------------------------------
+
+def duration_s(stamps: np.ndarray) -> float:
+    """Seconds covered: first to last stamp plus one (median) control period."""
+    period = int(np.median(np.diff(stamps))) if len(stamps) > 1 else 0
+    return float(stamps[-1] - stamps[0] + period) / 1e9
+
+
+def recording_metrics(rec: Recording, settle_s: float, divergence_m: float) -> BatchMetrics:
+    """The runner's metrics, folded in step by step exactly as ``runner.simulate`` does."""
+    metrics = BatchMetrics(1, settle_s, divergence_m)
+    with np.errstate(all='ignore'):
+        for k, t in enumerate(rec.t):
+            metrics.update(float(t), rec.position[k:k + 1], rec.ref_position[k],
+                           rec.euler[k:k + 1, 2], float(rec.ref_yaw[k]))
+    return metrics
+
+
+def _setup(scenario: str) -> tuple[Setup, Path, list[str]]:
+    sc, path = load_scenario(scenario)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter('always')
+        try:
+            setup = prepare(sc)
+        except ConfigError:
+            raise
+        except ValueError as exc:
+            raise ConfigError(f'{path}: {exc}') from exc
+    return setup, path, [f'warning: {w.message}' for w in caught]
+
+
+def _settle(settle_s: float | None, setup: Setup | None, duration: float) -> float:
+    settle = settle_s if settle_s is not None else (setup.scenario.settle_s if setup else 0.0)
+    if not (math.isfinite(settle) and 0.0 <= settle < duration):
+        raise EvalError(f'settle_s: must be in [0, {duration:g}) s (the evaluated duration), '
+                        f'got {settle:g}')
+    return settle
+
+
+def build_eval_report(rec: Recording, name: str, duration: float, settle: float,
+                      setup: Setup | None) -> dict[str, Any]:
+    """report.json of a recorded flight: ``report.build_report``'s keys, plant 'recorded'."""
+    divergence = setup.scenario.divergence_m if setup else DIVERGENCE_M
+    summary = report.vehicle_summary(recording_metrics(rec, settle, divergence), 0)
+    if setup is not None:
+        result = report.build_report(setup, name, summary, rec, None)
+        result.update(plant='recorded', duration_s=duration, settle_s=settle)
+        return result
+    return {'scenario': name, 'controller': 'unknown', 'plant': 'recorded',
+            'duration_s': duration, 'settle_s': settle, **summary, 'gain_check': None,
+            'disturbances': [], 'sensing': rec.sensing}
+
+
+def bag_name(bag: str | Path) -> str:
+    """The bag folder's name (a bare MCAP file's stem)."""
+    bag = Path(bag)
+    return bag.stem if bag.is_file() else bag.resolve().name
+
+
+def evaluate_bag(bag: str | Path, scenario: str | None = None, settle_s: float | None = None,
+                 topics: Topics = Topics()) -> Evaluation:
+    """Evaluate a bag, optionally against the scenario it flew (gains, impulses, settle)."""
+    setup, path, notes = _setup(scenario) if scenario else (None, None, [])
+    rec, stamps, more = load_recording(bag, topics)
+    duration = duration_s(stamps)
+    settle = _settle(settle_s, setup, duration)
+    name = path.stem if path else bag_name(bag)
+    return Evaluation(build_eval_report(rec, name, duration, settle, setup), rec, notes + more)
+
+
+def write_evaluation(ev: Evaluation, out: Path) -> None:
+    """report.json, timeseries.csv and plots/ in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    report.write_report(ev.report, out / 'report.json')
+    report.write_timeseries(ev.recording, out / 'timeseries.csv')
+    plots.write_plots(ev.recording, out / 'plots')
+
+
+# --- command line --------------------------------------------------------------------------------
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The ``quad eval`` arguments."""
+    parser.add_argument('bag', help='rosbag2 bag folder (or an MCAP file)')
+    parser.add_argument('--out', type=Path, required=True, help='output folder (replaced)')
+    parser.add_argument('--scenario', help='the scenario flown: controller, gain check, '
+                                           'impulses, settle_s, divergence_m')
+    parser.add_argument('--settle', type=float, help='seconds before max errors count')
+    parser.add_argument('--pose-topic', default=POSE_TOPIC,
+                        help='nav_msgs/Odometry or geometry_msgs/PoseStamped')
+    parser.add_argument('--reference-topic', default=REFERENCE_TOPIC,
+                        help='geometry_msgs/PoseStamped')
+
+
+def main_eval(args: argparse.Namespace) -> int:
+    """Run ``quad eval``; 0 on success, 2 on bad input."""
+    topics = Topics(pose=args.pose_topic, reference=args.reference_topic)
+    try:
+        ev = evaluate_bag(args.bag, args.scenario, args.settle, topics)
+        for note in ev.notes:
+            print(note, file=sys.stderr)
+        report.replace_output(args.out)
+        write_evaluation(ev, args.out)
+    except (EvalError, ConfigError) as exc:
+        print(f'quad eval: error: {exc}', file=sys.stderr)
+        return BAD_INPUT
+    r = ev.report
+    print(f"{r['scenario']} ({r['controller']}, recorded): {len(ev.recording.t)} samples, "
+          f"RMSE {_mm(r['rmse_m'])}, max error after settle {_mm(r['max_error_m'])}, "
+          f"diverged: {r['diverged']}")
+    print(f'wrote {args.out}/report.json, timeseries.csv and plots/')
+    return 0
+
+
+def _mm(value: float | None) -> str:
+    return 'n/a' if value is None else f'{value * 1000:.3g} mm'

@@ -1,0 +1,150 @@
+"""The node suite closed loop over real Fast DDS, separate processes, in lockstep.
+
+Each test flies a few seconds with ``quad fly`` on its own ROS_DOMAIN_ID (LOCALHOST discovery)
+and compares with the headless runner, reads the bag independently, or breaks something.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from rosbags.highlevel import AnyReader
+
+from quad_tools import cli
+from quad_tools.fly import executable
+from quad_tools.wiring import NodeSpec
+
+CONFIG = Path(__file__).resolve().parents[1] / 'config'
+SCENARIO = {
+    'airframe': 'paper_table1', 'controller': 'paper_robust', 'plant': 'paper',
+    'ground_contact': False, 'duration_s': 3.0, 'settle_s': 1.0,
+    'trajectory': {'type': 'helix'}, 'true_params': {'mass': 1.2},
+    'uncertainty': {'mass': 0.2, 'inertia': 0.1, 'c_tau': 0.1},
+}
+
+
+@pytest.fixture(autouse=True)
+def isolated(monkeypatch):
+    monkeypatch.setenv('QUAD_CONFIG_DIR', os.environ.get('QUAD_CONFIG_DIR', str(CONFIG)))
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(150 + os.getpid() % 50))
+
+
+def scenario_file(folder: Path, name: str, **changes) -> Path:
+    path = folder / f'{name}.yaml'
+    path.write_text(yaml.safe_dump({**SCENARIO, **changes}, sort_keys=False))
+    return path
+
+
+def report(out: Path) -> dict:
+    return json.loads((out / 'report.json').read_text())
+
+
+def fly_and_sim(tmp_path: Path, path: Path) -> tuple[dict, dict]:
+    assert cli.main(['fly', str(path), '--out', str(tmp_path / 'fly')]) == 0
+    assert cli.main(['sim', str(path), '--out', str(tmp_path / 'sim')]) == 0
+    return report(tmp_path / 'fly'), report(tmp_path / 'sim')
+
+
+def test_lockstep_over_dds_matches_the_headless_run(tmp_path):
+    flown, headless = fly_and_sim(tmp_path, scenario_file(tmp_path, 'ideal'))
+    assert flown['flight']['outcome'] == 'completed'
+    assert set(flown['flight']['exit_codes'].values()) == {0}
+    assert abs(flown['rmse_m'] - headless['rmse_m']) < 1e-3
+    assert abs(flown['max_error_m'] - headless['max_error_m']) < 1e-3
+    assert flown['gain_check'] == headless['gain_check']
+
+
+def test_realistic_sensing_over_dds_matches_the_headless_run(tmp_path):
+    path = scenario_file(tmp_path, 'sensed', sensing={'mode': 'realistic', 'seed': 4})
+    flown, headless = fly_and_sim(tmp_path, path)
+    assert flown['flight']['outcome'] == 'completed'
+    assert abs(flown['rmse_m'] - headless['rmse_m']) < 1e-3
+
+
+def test_bag_reads_independently_with_the_recorded_counts(tmp_path):
+    out = tmp_path / 'fly'
+    assert cli.main(['fly', str(scenario_file(tmp_path, 'bagged')), '--out', str(out)]) == 0
+    log = (out / 'logs' / 'recorder.log').read_text()
+    counts = json.loads(log.split('summary: ')[-1].splitlines()[0])
+    seen: dict[str, int] = {}
+    with AnyReader([out / 'bag']) as reader:
+        for connection, _, raw in reader.messages():
+            reader.deserialize(raw, connection.msgtype)
+            seen[connection.topic] = seen.get(connection.topic, 0) + 1
+    assert seen == {topic: n for topic, n in counts.items() if n}
+    # Lockstep: one command per simulator step, every one recorded (reliable end to end).
+    assert seen['/quad_sim/ground_truth'] == 1500
+    assert seen['/quad_smc/motor_command'] == 1500
+
+
+def _kill_controller_after(out: Path, seconds: float) -> threading.Thread:
+    def kill() -> None:
+        time.sleep(seconds)
+        subprocess.run(['pkill', '-9', '-f', f'{out}/params/quad_smc.yaml'], check=False)
+    thread = threading.Thread(target=kill, daemon=True)
+    thread.start()
+    return thread
+
+
+def test_killing_the_controller_is_detected_and_recorded(tmp_path):
+    path = scenario_file(tmp_path, 'killed', duration_s=60.0,
+                         nodes={'quad_sim': {'lockstep_timeout_s': 1.0}})
+    out = tmp_path / 'fly'
+    killer = _kill_controller_after(out, 8.0)
+    assert cli.main(['fly', str(path), '--out', str(out)]) == 0
+    killer.join()
+    flight = report(out)['flight']
+    assert flight['outcome'] == 'controller lost'
+    assert flight['exit_codes']['quad_sim'] == 3
+    assert 'controller lost' in (out / 'logs' / 'quad_sim.log').read_text()
+
+
+def test_a_stopped_pose_stream_triggers_the_failsafe(tmp_path):
+    path = scenario_file(tmp_path, 'dropout', duration_s=4.0, sensing={
+        'mode': 'realistic', 'mocap': {'dropouts': [{'start_s': 1.0, 'duration_s': 5.0}]}})
+    out = tmp_path / 'fly'
+    assert cli.main(['fly', str(path), '--out', str(out)]) == 0
+    with AnyReader([out / 'bag']) as reader:
+        states = [reader.deserialize(raw, c.msgtype).data for c, _, raw in
+                  reader.messages([c for c in reader.connections
+                                   if c.topic == '/quad_smc/flight_state'])]
+    # Pose stale after 0.1 s: hold on the estimate; still lost after 2 s: land.
+    assert states[:3] == ['mission', 'hold', 'land']
+
+
+def test_an_out_of_range_parameter_fails_the_node_naming_it(tmp_path):
+    spec = NodeSpec('quad_sim', 'quad_sim', 'sim_node',
+                    {'scenario': str(scenario_file(tmp_path, 'bad')),
+                     'lockstep_timeout_s': -1.0})
+    params = tmp_path / 'params.yaml'
+    params.write_text(yaml.safe_dump({spec.name: {'ros__parameters': spec.params}}))
+    run = subprocess.run([*executable(spec), '--ros-args', '--params-file', str(params)],
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2
+    assert 'lockstep_timeout_s' in run.stderr
+
+
+def test_ctrl_c_stops_every_node_and_keeps_the_bag(tmp_path):
+    path = scenario_file(tmp_path, 'interrupted', duration_s=60.0)
+    out = tmp_path / 'fly'
+    fly = subprocess.Popen(['python', '-m', 'quad_tools.cli', 'fly', str(path), '--out',
+                            str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                           text=True)
+    deadline = time.monotonic() + 60
+    log = out / 'logs' / 'quad_sim.log'
+    while time.monotonic() < deadline and not (log.exists() and 'progress' in log.read_text()):
+        time.sleep(0.2)
+    fly.send_signal(signal.SIGINT)
+    output, _ = fly.communicate(timeout=60)
+    assert report(out)['flight']['outcome'] == 'interrupted', output
+    with AnyReader([out / 'bag']) as reader:
+        assert reader.message_count > 0
