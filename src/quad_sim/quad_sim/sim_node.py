@@ -14,10 +14,8 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry
-from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
@@ -25,7 +23,8 @@ from sensor_msgs.msg import Imu, JointState
 
 from quad_core import messages as m
 from quad_core.airframe import load_airframe
-from quad_core.config import ConfigError, spec
+from quad_core.config import spec
+from quad_core.nodes import run
 from quad_core.params import declare
 from quad_core.scenario import load_sections
 from quad_sim import params
@@ -36,8 +35,8 @@ from quad_sim.sensors import SensorSuite, true_imu, true_pose
 
 #: Reliable with a deep history, so that a recorder that lags behind is never starved.
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-#: Exit codes: the controller stopped answering in lockstep; bad parameters or scenario.
-CONTROLLER_LOST, BAD_INPUT = 3, 2
+#: Exit code when the controller stops answering in lockstep.
+CONTROLLER_LOST = 3
 
 
 @dataclass(frozen=True)
@@ -234,23 +233,7 @@ class SimNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Spin until the scenario's duration, a lost controller, or Ctrl-C."""
-    rclpy.init(args=args)
-    node, code = None, 0
-    try:
-        node = SimNode()
-        rclpy.spin(node)
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    except (ConfigError, InvalidParameterValueException) as exc:
-        print(f'quad_sim: error: {exc}', file=sys.stderr)
-        code = BAD_INPUT
-    except KeyboardInterrupt:
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run(SimNode, 'quad_sim', args)
 
 
 if __name__ == '__main__':

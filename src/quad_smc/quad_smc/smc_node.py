@@ -12,10 +12,8 @@ import sys
 from dataclasses import dataclass
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped, QuaternionStamped, WrenchStamped
 from nav_msgs.msg import Odometry, Path
-from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Imu, JointState
@@ -23,7 +21,8 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from quad_core import messages as m
-from quad_core.config import ConfigError, spec
+from quad_core.config import spec
+from quad_core.nodes import run
 from quad_core.params import declare
 from quad_core.rotation import euler_from_quat, euler_rates_from_body, quat_from_euler
 from quad_core.scenario import load_sections
@@ -38,7 +37,6 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SURFACES = ['s_x', 's_y', 's_z', 's_theta', 's_phi', 's_psi']
 COMMANDS = ('arm', 'takeoff', 'start_mission', 'hold', 'land', 'disarm', 'kill')
-BAD_INPUT = 2
 
 
 @dataclass(frozen=True)
@@ -233,21 +231,7 @@ def _truth_state(msg: Odometry) -> tuple[float, VehicleState]:
 
 def main(args: list[str] | None = None) -> int:
     """Spin until Ctrl-C; 2 on bad parameters or a bad scenario."""
-    rclpy.init(args=args)
-    node, code = None, 0
-    try:
-        node = SmcNode()
-        rclpy.spin(node)
-    except (ConfigError, InvalidParameterValueException) as exc:
-        print(f'quad_smc: error: {exc}', file=sys.stderr)
-        code = BAD_INPUT
-    except (KeyboardInterrupt, SystemExit):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run(SmcNode, 'quad_smc', args)
 
 
 if __name__ == '__main__':
