@@ -1,6 +1,6 @@
 # Quadrotor SMC suite on a full ROS 2 Jazzy install (Ubuntu 24.04, Python 3.12; amd64 and arm64).
 #   docker build -t quad-smc .
-#   docker run --rm -it --network host quad-smc            # runs the SMC node
+#   docker run --rm -it quad-smc     # flies the demo scenario through the node suite
 #   docker run --rm -it quad-smc ros2 run quad_tools quad sim paper_helix --out /tmp/paper_helix
 FROM ros:jazzy-ros-base-noble
 
@@ -43,4 +43,4 @@ ENV QUAD_CONFIG_DIR=/ws/config \
     MPLBACKEND=Agg
 
 ENTRYPOINT ["/bin/bash", "-c", "source \"/opt/ros/$ROS_DISTRO/setup.bash\" && source /ws/ros2_ws/install/setup.bash && exec \"$@\"", "--"]
-CMD ["ros2", "run", "quad_smc", "smc_node"]
+CMD ["ros2", "launch", "quad_tools", "fly.launch.py", "scenario:=demo", "bag:=/tmp/demo_bag"]

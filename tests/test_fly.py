@@ -148,3 +148,12 @@ def test_ctrl_c_stops_every_node_and_keeps_the_bag(tmp_path):
     assert report(out)['flight']['outcome'] == 'interrupted', output
     with AnyReader([out / 'bag']) as reader:
         assert reader.message_count > 0
+
+
+def test_launch_file_builds_the_same_suite_as_quad_fly():
+    # launch and launch_ros are not on PyPI: check the file compiles and uses the shared wiring.
+    source = (Path(__file__).resolve().parents[1] / 'src' / 'quad_tools' / 'launch'
+              / 'fly.launch.py').read_text()
+    compile(source, 'fly.launch.py', 'exec')
+    assert 'from quad_tools.wiring import nodes' in source
+    assert 'from quad_tools.scenario import load_scenario' in source
