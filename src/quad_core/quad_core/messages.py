@@ -11,6 +11,8 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu, JointState
 
+from quad_core.rotation import euler_from_quat, euler_rates_from_body
+
 ROTORS = ['rotor_1', 'rotor_2', 'rotor_3', 'rotor_4']
 WORLD, BODY = 'world', 'base_link'
 
@@ -77,6 +79,17 @@ def odometry_msg(t: float, position: np.ndarray, quaternion: np.ndarray, velocit
     v.x, v.y, v.z = (float(c) for c in velocity)
     w.x, w.y, w.z = (float(c) for c in body_rate)
     return msg
+
+
+def from_odometry(msg: Odometry) -> tuple[float, np.ndarray]:
+    """(stamp s, (12,) position, world velocity, Euler angles, Euler rates) of an Odometry
+    whose twist holds the world velocity and the body rates, as the ground truth does."""
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    v, w = msg.twist.twist.linear, msg.twist.twist.angular
+    roll, pitch, yaw = euler_from_quat(q.w, q.x, q.y, q.z)
+    rates = euler_rates_from_body(roll, pitch, w.x, w.y, w.z)
+    return from_time(msg.header.stamp), np.array([p.x, p.y, p.z, v.x, v.y, v.z, roll, pitch,
+                                                  yaw, *rates])
 
 
 def motor_msg(t: float, voltage: np.ndarray, rotor_speed: np.ndarray) -> JointState:

@@ -52,6 +52,11 @@ def _default(f: dataclasses.Field) -> Any:
     return list(value) if isinstance(value, tuple) else value
 
 
+def _plain(value: Any) -> Any:
+    """A parameter value as config parsing takes it: arrays as lists."""
+    return list(value) if isinstance(value, (list, tuple, array.array)) else value
+
+
 def _declare_fields(node: Node, cls: type, prefix: str, runtime: set[str]) -> dict[str, Any]:
     """Declare the fields of ``cls`` (nested dataclasses as dotted names); their values."""
     hints = typing.get_type_hints(cls)
@@ -68,8 +73,7 @@ def _declare_fields(node: Node, cls: type, prefix: str, runtime: set[str]) -> di
         param = node.declare_parameter(name, default, _descriptor(f, name in runtime))
         value = param.value
         if value is not None:  # a required parameter left unset is reported by parse()
-            values[f.name] = list(value) if isinstance(value, (list, tuple, array.array)) \
-                else value
+            values[f.name] = _plain(value)
     return values
 
 
@@ -94,7 +98,7 @@ def _current(node: Node, cls: type, prefix: str = '') -> dict[str, Any]:
             out[f.name] = _current(node, hints[f.name], name + '.')
         else:
             value = node.get_parameter(name).value
-            out[f.name] = list(value) if isinstance(value, (list, tuple, array.array)) else value
+            out[f.name] = _plain(value)
     return out
 
 
@@ -106,7 +110,7 @@ def _on_set(node: Node, cls: type, changes: list) -> SetParametersResult:
         target = values
         for key in path:
             target = target.get(key, {})
-        target[leaf] = list(p.value) if isinstance(p.value, (list, tuple, array.array)) else p.value
+        target[leaf] = _plain(p.value)
     try:
         parse(cls, values, 'set')
     except ConfigError as exc:

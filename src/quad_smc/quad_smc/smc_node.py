@@ -24,7 +24,7 @@ from quad_core import messages as m
 from quad_core.config import spec
 from quad_core.nodes import run
 from quad_core.params import declare
-from quad_core.rotation import euler_from_quat, euler_rates_from_body, quat_from_euler
+from quad_core.rotation import quat_from_euler
 from quad_core.scenario import load_sections
 from quad_core.types import VehicleState
 from quad_smc.flight import FlightConfig, FlightState
@@ -219,14 +219,8 @@ class SmcNode(Node):
 
 def _truth_state(msg: Odometry) -> tuple[float, VehicleState]:
     """Ground truth as the controller's VehicleState (Euler angles and Euler rates)."""
-    p, q = msg.pose.pose.position, msg.pose.pose.orientation
-    position = np.array([p.x, p.y, p.z])
-    roll, pitch, yaw = euler_from_quat(q.w, q.x, q.y, q.z)
-    v, w = msg.twist.twist.linear, msg.twist.twist.angular
-    rates = euler_rates_from_body(roll, pitch, w.x, w.y, w.z)
-    t = m.from_time(msg.header.stamp)
-    return t, VehicleState(position[None, :], np.array([[v.x, v.y, v.z]]),
-                           np.array([[roll, pitch, yaw]]), np.array([rates]))
+    t, row = m.from_odometry(msg)
+    return t, VehicleState(*(row[None, i:i + 3] for i in (0, 3, 6, 9)))
 
 
 def main(args: list[str] | None = None) -> int:

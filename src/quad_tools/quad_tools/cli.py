@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -15,7 +14,7 @@ from quad_core.config import ConfigError
 from quad_tools import evaluate, plots, report, sampling
 from quad_tools.bag.cli import main_bag
 from quad_tools.fly import fly
-from quad_tools.runner import prepare, simulate
+from quad_tools.runner import prepare_file, simulate
 from quad_tools.scenario import load_scenario
 
 #: Exit code for bad input (a bad scenario, preset or airframe, or bad arguments).
@@ -37,17 +36,10 @@ def progress_printer(label: str) -> Callable[[float], None]:
 
 def run_sim(scenario_arg: str, out: Path, samples: int | None, seed: int) -> dict:
     """Run a scenario (optionally as a Monte Carlo batch) and write everything to ``out``."""
-    scenario, path = load_scenario(scenario_arg)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter('always')
-        try:
-            setup = prepare(scenario)
-        except ConfigError:
-            raise
-        except ValueError as exc:  # checks across the scenario and the files it names
-            raise ConfigError(f'{path}: {exc}') from exc
-    for w in caught:
-        print(f'warning: {w.message}', file=sys.stderr)
+    setup, path, notes = prepare_file(scenario_arg)
+    for note in notes:
+        print(note, file=sys.stderr)
+    scenario = setup.scenario
     nominal = setup.nominal
     monte_carlo = None
     if samples is None:

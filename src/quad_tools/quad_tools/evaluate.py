@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,15 +23,15 @@ from typing import Any
 import numpy as np
 from mcap.exceptions import McapError
 
+from quad_core import messages as m
 from quad_core.config import ConfigError
-from quad_core.rotation import euler_from_quat, euler_rates_from_body
+from quad_core.rotation import euler_from_quat
 from quad_core.types import ReferenceSample
 from quad_tools import plots, report
 from quad_tools.bag import NotABagError, Truncation, read_messages
 from quad_tools.bag.reader import iter_raw
 from quad_tools.metrics import BatchMetrics
-from quad_tools.runner import Recording, Setup, prepare
-from quad_tools.scenario import load_scenario
+from quad_tools.runner import Recording, Setup, prepare_file
 
 POSE_TOPIC = '/quad_sim/ground_truth'
 REFERENCE_TOPIC = '/quad_smc/reference'
@@ -94,25 +93,12 @@ class Evaluation:
 
 # --- messages to rows ----------------------------------------------------------------------------
 
-def stamp_ns(msg: Any) -> int:
-    """A stamped message's header stamp in integer nanoseconds."""
-    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-
-
 def _euler(q: Any) -> tuple[float, float, float]:
     return euler_from_quat(q.w, q.x, q.y, q.z)
 
 
 def _xyz(v: Any) -> list[float]:
     return [v.x, v.y, v.z]
-
-
-def _odometry(msg: Any) -> list[float]:
-    """Position, world velocity, Euler angles, Euler rates (from the body rates)."""
-    roll, pitch, yaw = _euler(msg.pose.pose.orientation)
-    rates = euler_rates_from_body(roll, pitch, *_xyz(msg.twist.twist.angular))
-    return [*_xyz(msg.pose.pose.position), *_xyz(msg.twist.twist.linear), roll, pitch, yaw,
-            *rates]
 
 
 def _pose(msg: Any) -> list[float]:
@@ -149,12 +135,12 @@ def _surfaces(msg: Any) -> list[float]:
 
 #: Per role: accepted message type → row converter.
 CONVERTERS: dict[str, dict[str, Callable[[Any], list[float]]]] = {
-    'pose': {ODOMETRY: _odometry, POSE_STAMPED: _pose},
+    'pose': {ODOMETRY: lambda msg: list(m.from_odometry(msg)[1]), POSE_STAMPED: _pose},
     'reference': {POSE_STAMPED: _reference},
     'motor': {JOINT_STATE: _motor},
     'wrench': {'geometry_msgs/msg/WrenchStamped': _wrench},
-    'attitude_setpoint': {'geometry_msgs/msg/QuaternionStamped': lambda m: list(_euler(
-        m.quaternion))},
+    'attitude_setpoint': {'geometry_msgs/msg/QuaternionStamped': lambda msg: list(_euler(
+        msg.quaternion))},
     'surfaces': {JOINT_STATE: _surfaces},
 }
 REQUIRED = ('pose', 'reference')
@@ -181,7 +167,7 @@ def read_series(bag: str | Path, topics: Topics = Topics()
                 _wrong_type(bag, topic, role, type_name, notes)
                 continue
             entry = raw.setdefault(role, (type_name, [], []))
-            entry[1].append(stamp_ns(msg))
+            entry[1].append(m.stamp_ns(msg.header.stamp))
             entry[2].append(convert(msg))
     except (NotABagError, McapError, OSError, ImportError, AttributeError) as exc:
         raise EvalError(f'{bag}: unreadable bag: {exc}') from exc
@@ -332,19 +318,6 @@ def recording_metrics(rec: Recording, settle_s: float, divergence_m: float) -> B
     return metrics
 
 
-def _setup(scenario: str) -> tuple[Setup, Path, list[str]]:
-    sc, path = load_scenario(scenario)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter('always')
-        try:
-            setup = prepare(sc)
-        except ConfigError:
-            raise
-        except ValueError as exc:
-            raise ConfigError(f'{path}: {exc}') from exc
-    return setup, path, [f'warning: {w.message}' for w in caught]
-
-
 def _settle(settle_s: float | None, setup: Setup | None, duration: float) -> float:
     settle = settle_s if settle_s is not None else (setup.scenario.settle_s if setup else 0.0)
     if not (math.isfinite(settle) and 0.0 <= settle < duration):
@@ -376,7 +349,7 @@ def bag_name(bag: str | Path) -> str:
 def evaluate_bag(bag: str | Path, scenario: str | None = None, settle_s: float | None = None,
                  topics: Topics = Topics()) -> Evaluation:
     """Evaluate a bag, optionally against the scenario it flew (gains, impulses, settle)."""
-    setup, path, notes = _setup(scenario) if scenario else (None, None, [])
+    setup, path, notes = prepare_file(scenario) if scenario else (None, None, [])
     rec, stamps, more = load_recording(bag, topics)
     duration = duration_s(stamps)
     settle = _settle(settle_s, setup, duration)

@@ -6,12 +6,15 @@ only, so memory does not grow with N × steps).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from quad_core.airframe import Airframe, load_airframe
+from quad_core.config import ConfigError
 from quad_core.rotation import wrap_angle
 from quad_core.types import ControlCommand, Controller, ReferenceSample, VehicleState
 from quad_sim import params
@@ -22,7 +25,7 @@ from quad_smc.controller import build_smc, load_preset
 from quad_smc.estimator import StateEstimator
 from quad_smc.trajectory import Trajectory, build_trajectory
 from quad_tools.metrics import BatchMetrics
-from quad_tools.scenario import Scenario
+from quad_tools.scenario import Scenario, load_scenario
 
 
 @dataclass
@@ -88,6 +91,21 @@ def prepare(scenario: Scenario) -> Setup:
     controller = build_smc(load_preset(scenario.controller), nominal, scenario.uncertainty,
                            v_bar, a_bar, scenario.control_rate_hz)
     return Setup(scenario, nominal, trajectory, controller)
+
+
+def prepare_file(name_or_path: str) -> tuple[Setup, Path, list[str]]:
+    """Load a scenario file and prepare it; the gain warnings, and checks across the files it
+    names turned into a ConfigError naming the scenario."""
+    scenario, path = load_scenario(name_or_path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter('always')
+        try:
+            setup = prepare(scenario)
+        except ConfigError:
+            raise
+        except ValueError as exc:
+            raise ConfigError(f'{path}: {exc}') from exc
+    return setup, path, [f'warning: {w.message}' for w in caught]
 
 
 def _initial_state(setup: Setup, plant: Plant) -> np.ndarray:
