@@ -4,11 +4,15 @@ Each configured topic's type and QoS are learnt from its publishers on the graph
 have none within ``discovery_timeout_s`` are reported and left out. Messages are recorded raw
 (serialized CDR, no deserialization), with the middleware's receive and send times. SIGINT or
 SIGTERM closes the bag and logs a summary line ``summary: {json}``.
+
+The subscriptions belong to a hidden node that no executor spins: a timer drains them every
+``drain_period_s``, taking all queued messages at once. Dispatching each message through the
+executor costs several times more CPU, and a recorder beside a lockstep flight on a small
+machine takes that CPU from the flight (the keep-last queues hold far more than one period).
 """
 
 from __future__ import annotations
 
-import functools
 import json
 import signal
 import sys
@@ -102,7 +106,9 @@ class Recorder(Node):
         self._depth = get('queue_depth').value
         self._deadline = time.monotonic() + get('discovery_timeout_s').value
         self._subscriptions_by_topic: dict[str, Any] = {}
+        self._intake = Node(f'_{self.get_name()}_intake', context=self.context)
         self.create_timer(POLL_PERIOD_S, self._tick)
+        self.create_timer(get('drain_period_s').value, self._drain)
         self.get_logger().info(f'recording into {self.bag_path}; waiting for publishers on '
                                f'{", ".join(self.pending)}')
 
@@ -119,6 +125,9 @@ class Recorder(Node):
         self.declare_parameter('flush_interval_s', 0.5, desc(
             'close the MCAP chunk in progress at least this often (what a crash can lose)',
             floating_point_range=[positive]))
+        self.declare_parameter('drain_period_s', 0.01, desc(
+            'take the queued messages this often (each queue must hold a period of them)',
+            floating_point_range=[FloatingPointRange(from_value=0.0005, to_value=1.0)]))
         self.declare_parameter('queue_depth', 1000, desc(
             'subscription history depth (keep_last)',
             integer_range=[IntegerRange(from_value=1, to_value=100000)]))
@@ -156,20 +165,34 @@ class Recorder(Node):
     def _subscribe(self, topic: str, type_name: str, offers: list[QoSProfile]) -> None:
         qos = subscription_qos(offers, self._depth)
         self.writer.add_topic(topic, type_name, [offered_qos(q) for q in offers])
-        callback = functools.partial(self._on_message, topic)
-        self._subscriptions_by_topic[topic] = self.create_subscription(
-            message_class(type_name), topic, callback, qos, raw=True)
+        self._subscriptions_by_topic[topic] = self._intake.create_subscription(
+            message_class(type_name), topic, lambda _: None, qos, raw=True)
         self.pending.remove(topic)
         self.get_logger().info(f'{topic}: recording {type_name} '
                                f'({qos.reliability.name.lower()}, publishers: {len(offers)})')
 
-    def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
-        received = info.get('received_timestamp') or time.time_ns()
-        self.writer.write(topic, data, received, info.get('source_timestamp') or received,
-                          info.get('publication_sequence_number') or 0)
+    def _drain(self) -> None:
+        """Write every queued message, in the order received across topics."""
+        taken = []
+        for topic, sub in self._subscriptions_by_topic.items():
+            with sub.handle:
+                while (msg := sub.handle.take_message(sub.msg_type, True)) is not None:
+                    data, info = msg
+                    taken.append((info.get('received_timestamp') or time.time_ns(), topic,
+                                  data, info))
+        taken.sort(key=lambda item: item[0])
+        for received, topic, data, info in taken:
+            self.writer.write(topic, data, received, info.get('source_timestamp') or received,
+                              info.get('publication_sequence_number') or 0)
+
+    def destroy_intake(self) -> None:
+        """Destroy the hidden node that holds the subscriptions."""
+        self._intake.destroy_node()
 
     def close(self) -> dict[str, int]:
-        """Close the bag and log the per-topic counts (``summary: {json}``)."""
+        """Take what is still queued, close the bag and log the per-topic counts
+        (``summary: {json}``)."""
+        self._drain()
         counts = self.writer.close()
         self.get_logger().info(f'closed {self.bag_path}: {sum(counts.values())} messages; '
                                f'summary: {json.dumps(counts, sort_keys=True)}')
@@ -188,6 +211,7 @@ def run(node: Recorder) -> int:
         pass
     finally:
         node.close()
+        node.destroy_intake()
         node.destroy_node()
         rclpy.try_shutdown()
     return node.finished.result() if node.finished.done() else 0
