@@ -10,8 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from quad_core.airframe import load_airframe
-from quad_core.types import ControlCommand, ReferenceSample, VehicleState
-from quad_smc.controller import SlidingModeController, build_smc, load_preset
+from quad_core.types import ControlCommand, Controller, ReferenceSample, VehicleState
+from quad_smc.controllers import build_controller, load_controller
 from quad_smc.estimator import StateEstimator
 from quad_smc.flight import FlightConfig, FlightManager, FlightState
 from quad_smc.scenario import SmcScenario
@@ -36,15 +36,15 @@ def _motors_off() -> ControlCommand:
 
 
 class Onboard:
-    """Estimator (or ground truth), flight manager and SMC for one vehicle."""
+    """Estimator (or ground truth), flight manager and controller (any type) for one vehicle."""
 
     def __init__(self, scenario: SmcScenario, flight: FlightConfig, use_estimator: bool,
                  initial: FlightState = FlightState.DISARMED) -> None:
         nominal = load_airframe(scenario.airframe)
         trajectory = build_trajectory(scenario.trajectory)
         v_bar, a_bar = trajectory.bounds(scenario.duration_s)
-        self.controller: SlidingModeController = build_smc(
-            load_preset(scenario.controller), nominal, scenario.uncertainty, v_bar, a_bar,
+        self.controller: Controller = build_controller(
+            load_controller(scenario.controller), nominal, scenario.uncertainty, v_bar, a_bar,
             scenario.control_rate_hz)
         self.controller.reset(1)
         self.flight = FlightManager(flight, trajectory, initial)

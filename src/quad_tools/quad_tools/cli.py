@@ -90,17 +90,18 @@ def _headline(result: dict) -> str:
     lines = [f"{result['scenario']} ({result['controller']}, {result['plant']} plant): "
              f"RMSE {mm(result['rmse_m'])}, max error after settle {mm(result['max_error_m'])}, "
              f"diverged: {result['diverged']}"]
-    failed = [c for c, row in result['gain_check'].items() if not row['ok']]
-    verdict = 'fails for ' + ', '.join(failed) if failed else 'all channels hold'
-    lines.append(f'gain check: {verdict}')
+    if result['gain_check'] is not None:
+        failed = [c for c, row in result['gain_check'].items() if not row['ok']]
+        verdict = 'fails for ' + ', '.join(failed) if failed else 'all channels hold'
+        lines.append(f'gain check: {verdict}')
     for d in result['disturbances']:
         lines.append(f"impulse {d['peak_n']:g} N on {d['axis']} at {d['t']:g} s: peak error "
                      f"{mm(d['peak_error_m'])}, recovery {d['recovery_s']} s")
     if 'flight' in result:
         f = result['flight']
         factor = f"{f['realtime_factor']:.2f}x" if f['realtime_factor'] else 'n/a'
-        lines.append(f"node suite: {f['outcome']}, {factor} real time while stepping, "
-                     f"exit codes {f['exit_codes']}")
+        lines.append(f"node suite ({f['mode']}): {f['outcome']}, {factor} real time while "
+                     f"stepping, exit codes {f['exit_codes']}")
     if 'monte_carlo' in result:
         mc = result['monte_carlo']
         lines.append(f"monte carlo: {mc['samples']} samples, {mc['diverged']} diverged, max "

@@ -67,7 +67,8 @@ def build_report(setup: Setup, name: str, summary: dict[str, Any], rec: Recordin
     sc = setup.scenario
     report = {'scenario': name, 'controller': setup.controller.name, 'plant': sc.plant,
               'duration_s': sc.duration_s, 'settle_s': sc.settle_s, **summary,
-              'gain_check': setup.controller.gain_check,
+              # Only the SMC has an eq. (13) gain condition; null for the baselines.
+              'gain_check': getattr(setup.controller, 'gain_check', None),
               'disturbances': disturbance_response(setup, rec), 'sensing': rec.sensing}
     if monte_carlo is not None:
         report['monte_carlo'] = monte_carlo

@@ -21,7 +21,7 @@ from quad_sim import params
 from quad_sim.disturbance import schedule
 from quad_sim.plant import Plant
 from quad_sim.sensors import SensorSuite
-from quad_smc.controller import build_smc, load_preset
+from quad_smc.controllers import build_controller, load_controller
 from quad_smc.estimator import StateEstimator
 from quad_smc.trajectory import Trajectory, build_trajectory
 from quad_tools.metrics import BatchMetrics
@@ -80,7 +80,8 @@ class Setup:
 
 
 def prepare(scenario: Scenario) -> Setup:
-    """Load the airframe and preset and build the controller for the scenario's trajectory."""
+    """Load the airframe and the controller file (any ``type:``) and build the controller for
+    the scenario's trajectory."""
     nominal = load_airframe(scenario.airframe)
     if scenario.plant_step_s > nominal.propulsion.time_constant_s:
         raise ValueError(f'plant_step_s: must be at most the motor time constant '
@@ -88,8 +89,8 @@ def prepare(scenario: Scenario) -> Setup:
                          f'stable RK4 step, got {scenario.plant_step_s:g}')
     trajectory = build_trajectory(scenario.trajectory)
     v_bar, a_bar = trajectory.bounds(scenario.duration_s)
-    controller = build_smc(load_preset(scenario.controller), nominal, scenario.uncertainty,
-                           v_bar, a_bar, scenario.control_rate_hz)
+    controller = build_controller(load_controller(scenario.controller), nominal,
+                                  scenario.uncertainty, v_bar, a_bar, scenario.control_rate_hz)
     return Setup(scenario, nominal, trajectory, controller)
 
 
