@@ -100,8 +100,8 @@ def _headline(result: dict) -> str:
     if 'flight' in result:
         f = result['flight']
         factor = f"{f['realtime_factor']:.2f}x" if f['realtime_factor'] else 'n/a'
-        lines.append(f"node suite ({f['mode']}): {f['outcome']}, {factor} real time while "
-                     f"stepping, exit codes {f['exit_codes']}")
+        lines.append(f"node suite: {f['outcome']}, {factor} real time while stepping, "
+                     f"exit codes {f['exit_codes']}")
     if 'monte_carlo' in result:
         mc = result['monte_carlo']
         lines.append(f"monte carlo: {mc['samples']} samples, {mc['diverged']} diverged, max "
