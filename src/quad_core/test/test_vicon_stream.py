@@ -4,8 +4,10 @@ bad packet is counted with its reason."""
 
 from __future__ import annotations
 
+import math
 import struct
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -18,7 +20,9 @@ from quad_core.vicon_stream import (
     StreamCounters,
     ViconObject,
     encode,
+    object_of,
     parse,
+    pose_of,
 )
 
 QUAD = ViconObject('quad', (1000.5, -250.25, 1200.0), (0.1, -0.2, 0.3))
@@ -145,3 +149,12 @@ def test_every_reason_is_counted_once_per_packet():
         'oversized': 1, 'truncated_header': 1, 'truncated_item': 1, 'bad_object_size': 1,
         'bad_name': 1}
     assert flat['packets'] == len(bad) and flat['objects'] == 0
+
+
+def test_pose_of_converts_mm_and_euler_xyz_and_object_of_inverts_it():
+    position, q = pose_of(ViconObject('a', (1500.0, -20.0, 3.0), (math.pi / 2, 0.0, 0.0)))
+    np.testing.assert_allclose(position, [1.5, -0.02, 0.003], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(q, [math.sqrt(0.5), math.sqrt(0.5), 0, 0], atol=1e-15)
+    back = parse(encode(1, [object_of('a', position, q)])).objects[0]
+    np.testing.assert_allclose(back.translation_mm, [1500.0, -20.0, 3.0], atol=1e-12)
+    np.testing.assert_allclose(back.rotation_rad, [math.pi / 2, 0.0, 0.0], atol=1e-15)
