@@ -1,0 +1,537 @@
+"""The MAVLink 2 link from the companion computer to a flight controller (PX4 or ArduPilot).
+
+Pure (no ROS): the bridge node hands it conditioned poses and the controller's setpoints, and
+calls :meth:`MavlinkLink.poll` from a timer. Over one pymavlink connection (UDP, TCP or serial)
+it sends:
+
+- a heartbeat at ``heartbeat_hz`` as an onboard controller (MAV_TYPE_ONBOARD_CONTROLLER);
+- each pose as ``VISION_POSITION_ESTIMATE`` (#102) or ``ODOMETRY`` (#331, frame
+  ``MAV_FRAME_LOCAL_FRD``, child ``MAV_FRAME_BODY_FRD``), converted from ROS ENU/FLU to
+  MAVLink NED/FRD, at most ``forward_rate_hz`` on the pose stamps, stamped in µs from the pose
+  stamp;
+- the latest setpoint as ``SET_ATTITUDE_TARGET`` (#82) at ``setpoint_rate_hz`` (> 2 Hz, as
+  offboard requires), while the controller keeps sending them (:class:`OffboardStream`).
+
+Signing (MAVLink 2 only): with a key every outgoing frame is signed; with ``require_signing``
+every incoming frame that is unsigned or badly signed is rejected and counted.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+from pymavlink import mavutil
+
+from quad_core.config import ConfigError, spec
+
+#: rpy(π, 0, π/2) and rpy(π, 0, 0), as MAVROS and px4_ros_com write them (formats.md, Frames).
+NED_ENU_Q = np.array([0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0])
+AIRCRAFT_BASELINK_Q = np.array([0.0, 1.0, 0.0, 0.0])
+#: Connection strings that open a network link; anything else must be a serial device.
+NETWORK_PREFIXES = ('udpin:', 'udpout:', 'tcp:', 'tcpin:')
+SIGNING_KEY_BYTES = 32
+#: Main modes that accept SET_ATTITUDE_TARGET: PX4 OFFBOARD, ArduCopter GUIDED.
+CUSTOM_MODES = {'px4_offboard': 6, 'ardupilot_guided': 4}
+#: A mode switch unanswered this long is sent again, at most MODE_TRIES times in all.
+ACK_TIMEOUT_S = 1.0
+MODE_TRIES = 3
+#: Incoming frames read per poll at most, so a flood cannot starve the node.
+MAX_READS = 200
+#: No heartbeat from the autopilot for this long: the link is reported down.
+LINK_TIMEOUT_S = 3.0
+
+
+# --- frames -------------------------------------------------------------------------------------
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a ⊗ b of (w, x, y, z) quaternions."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([aw * bw - ax * bx - ay * by - az * bz,
+                     aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw])
+
+
+def enu_to_ned(v: np.ndarray) -> np.ndarray:
+    """A world vector (position, velocity) from ENU to NED: (x, y, z) → (y, x, −z)."""
+    return np.array([v[1], v[0], -v[2]], dtype=float)
+
+
+def flu_to_frd(v: np.ndarray) -> np.ndarray:
+    """A body vector (rates) from FLU to FRD: (x, y, z) → (x, −y, −z)."""
+    return np.array([v[0], -v[1], -v[2]], dtype=float)
+
+
+def attitude_enu_to_ned(q_enu_flu: np.ndarray) -> np.ndarray:
+    """The FLU body attitude in ENU as the FRD body attitude in NED, w ≥ 0.
+
+    q_ned = NED_ENU_Q ⊗ q_enu ⊗ AIRCRAFT_BASELINK_Q; in Z-Y-X Euler angles that is
+    (φ, θ, ψ) → (φ, −θ, π/2 − ψ).
+    """
+    q = quat_multiply(quat_multiply(NED_ENU_Q, np.asarray(q_enu_flu, dtype=float)),
+                      AIRCRAFT_BASELINK_Q)
+    return q if q[0] >= 0.0 else -q
+
+
+def euler_zyx(q: np.ndarray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) of a unit quaternion, Z-Y-X, as VISION_POSITION_ESTIMATE takes them."""
+    w, x, y, z = q
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def covariance(position_std_m: float, attitude_std_rad: float) -> list[float]:
+    """The 21-value upper triangle of a diagonal 6×6 pose covariance; NaN first: unknown."""
+    out = [0.0] * 21
+    if position_std_m == 0.0 or attitude_std_rad == 0.0:
+        out[0] = math.nan
+        return out
+    for i, diagonal in enumerate((0, 6, 11, 15, 18, 20)):
+        out[diagonal] = (position_std_m if i < 3 else attitude_std_rad) ** 2
+    return out
+
+
+# --- configuration ------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class MavlinkConfig:
+    """The link's settings; an empty ``url`` means no link."""
+
+    #: pymavlink connection: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT,
+    #: tcpin:HOST:PORT, or a serial device such as /dev/ttyACM0; empty: no link.
+    url: str = spec('')
+    baud: int = spec(921600, low=1200, high=4000000, unit='baud')
+    #: Our ids: the vehicle's system and MAV_COMP_ID_ONBOARD_COMPUTER.
+    system_id: int = spec(1, low=1, high=255)
+    component_id: int = spec(191, low=1, high=255)
+    #: The autopilot's ids (MAV_COMP_ID_AUTOPILOT1).
+    target_system: int = spec(1, low=1, high=255)
+    target_component: int = spec(1, low=1, high=255)
+    heartbeat_hz: float = spec(1.0, low=0.2, high=10.0, unit='Hz')
+    forward: str = spec('vision_position_estimate',
+                        choices=('vision_position_estimate', 'odometry', 'none'))
+    #: Poses are forwarded at most this often, on their stamps (PX4's EKF2 wants 30–50 Hz).
+    forward_rate_hz: float = spec(50.0, low=1.0, high=500.0, unit='Hz')
+    #: Standard deviations sent in the covariance; 0: unknown (NaN, the autopilot's default).
+    position_std_m: float = spec(0.0, low=0.0, high=100.0, unit='m')
+    attitude_std_rad: float = spec(0.0, low=0.0, high=10.0, unit='rad')
+    #: Forward the controller's setpoints as SET_ATTITUDE_TARGET.
+    setpoints: bool = spec(False)
+    #: Offboard needs a stream above 2 Hz.
+    setpoint_rate_hz: float = spec(50.0, low=2.0, low_open=True, high=500.0, unit='Hz')
+    #: Stream this long before the mode switch is requested.
+    warmup_s: float = spec(1.0, low=0.5, high=60.0, unit='s')
+    #: No setpoint from the controller for this long: it has stopped, so the stream stops.
+    setpoint_timeout_s: float = spec(0.2, low=0.01, high=0.5, unit='s')
+    #: The mode switch requested after the warm-up; none: the pilot switches.
+    mode_request: str = spec('none', choices=('none', *CUSTOM_MODES))
+    #: A file with the 32-byte key (raw, or 64 hex digits); empty: unsigned.
+    signing_key_file: str = spec('')
+    require_signing: bool = spec(False)
+    link_id: int = spec(1, low=0, high=255)
+
+    def __post_init__(self) -> None:
+        if self.url and not (self.url.startswith(NETWORK_PREFIXES) or
+                             self.url.startswith('/dev/')):
+            raise ValueError(f'url: must start with one of {", ".join(NETWORK_PREFIXES)} or '
+                             f'be a serial device under /dev/, got {self.url!r}')
+        if self.require_signing and not self.signing_key_file:
+            raise ValueError('require_signing: needs signing_key_file')
+
+
+class SigningKeyError(ConfigError):
+    """The signing key file is missing or not a 32-byte key; the message names the file."""
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """The 32-byte key in ``path``: 32 raw bytes, or 64 hex digits (whitespace around allowed)."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise SigningKeyError(f'{path}: cannot read the signing key: {exc.strerror}') from exc
+    if len(data) == SIGNING_KEY_BYTES:
+        return data
+    text = data.strip()
+    try:
+        key = bytes.fromhex(text.decode('ascii')) if len(text) == 2 * SIGNING_KEY_BYTES else b''
+    except (UnicodeDecodeError, ValueError):
+        key = b''
+    if len(key) != SIGNING_KEY_BYTES:
+        raise SigningKeyError(f'{path}: a signing key must be {SIGNING_KEY_BYTES} raw bytes or '
+                              f'{2 * SIGNING_KEY_BYTES} hex digits, got {len(data)} bytes')
+    return key
+
+
+def mavlink2() -> ModuleType:
+    """pymavlink's dialect module, switched to MAVLink 2 (signing needs it).
+
+    mavutil picks the wire protocol from the MAVLINK20 environment variable when a dialect is
+    loaded, so it is set here, once, before the dialect is reloaded.
+    """
+    if mavutil.mavlink.WIRE_PROTOCOL_VERSION != '2.0':
+        os.environ['MAVLINK20'] = '1'
+        mavutil.set_dialect(mavutil.current_dialect)
+    return mavutil.mavlink
+
+
+# --- timing -------------------------------------------------------------------------------------
+
+@dataclass
+class RateGate:
+    """Lets events through at most once per period on average, keeping the phase, so a 100 Hz
+    stream gated at 50 Hz passes every other sample even with jitter. A gap longer than a period,
+    or time going back, restarts it."""
+
+    period_s: float
+    next_s: float | None = None
+    last_s: float | None = None
+    #: Stamps are whole nanoseconds; closer than this to due is due (float rounding).
+    EPS_S = 1e-9
+
+    def due(self, t: float) -> bool:
+        """Whether an event at ``t`` goes through (and, if so, that it went)."""
+        restart = self.next_s is None or self.last_s is None or t < self.last_s
+        self.last_s = t
+        if not restart and t < self.next_s - self.EPS_S:
+            return False
+        late = restart or t - self.next_s >= self.period_s
+        self.next_s = t + self.period_s if late else self.next_s + self.period_s
+        return True
+
+    def reset(self) -> None:
+        self.next_s = self.last_s = None
+
+
+class Phase(str, Enum):
+    """Where the offboard setpoint stream is."""
+
+    IDLE = 'idle'            # no setpoint yet: nothing streamed
+    WARMING = 'warming'      # streaming for less than warmup_s
+    STREAMING = 'streaming'  # streaming; the mode may be switched (by us or by the pilot)
+    REQUESTED = 'requested'  # our mode switch is waiting for the autopilot's COMMAND_ACK
+    OFFBOARD = 'offboard'    # the autopilot accepted our mode switch
+    STOPPED = 'stopped'      # the controller stopped: no stream, the autopilot's failsafe acts
+
+
+@dataclass
+class OffboardStream:
+    """The offboard rules, on the receive clock: stream while the controller sends setpoints,
+    request the mode switch (once per link, if configured) after ``warmup_s`` of streaming,
+    and stop streaming when the controller has been silent for ``setpoint_timeout_s``.
+
+    Stopping is the safe end: PX4 leaves offboard after COM_OF_LOSS_T and runs
+    COM_OBL_RC_ACT, ArduPilot GUIDED times out after GUID_TIMEOUT; a stale setpoint is never
+    repeated. A stream that resumes warms up again but never re-requests the mode, so a vehicle
+    that failed safe is only taken over again by the pilot or the ground station.
+    """
+
+    warmup_s: float
+    timeout_s: float
+    request_mode: bool
+    phase: Phase = Phase.IDLE
+    last_setpoint_s: float = -math.inf
+    since_s: float = 0.0
+    requested_s: float = 0.0
+    tries: int = 0
+    stops: int = 0
+    refused: int = 0
+
+    def on_setpoint(self, now: float) -> None:
+        self.last_setpoint_s = now
+        if self.phase in (Phase.IDLE, Phase.STOPPED):
+            self.phase, self.since_s = Phase.WARMING, now
+
+    def update(self, now: float) -> tuple[bool, bool]:
+        """(keep streaming, send the mode switch now)."""
+        if self.phase in (Phase.IDLE, Phase.STOPPED):
+            return False, False
+        if now - self.last_setpoint_s > self.timeout_s:
+            self.phase = Phase.STOPPED
+            self.stops += 1
+            return False, False
+        if self.phase == Phase.WARMING and now - self.since_s >= self.warmup_s:
+            self.phase = Phase.STREAMING
+        first = self.phase == Phase.STREAMING and self.request_mode and self.tries == 0
+        again = self.phase == Phase.REQUESTED and now - self.requested_s >= ACK_TIMEOUT_S
+        if again and self.tries >= MODE_TRIES:
+            self.phase, self.refused = Phase.STREAMING, self.refused + 1
+            return True, False
+        if first or again:
+            self.phase, self.requested_s, self.tries = Phase.REQUESTED, now, self.tries + 1
+        return True, first or again
+
+    def on_ack(self, accepted: bool) -> None:
+        """The autopilot's answer to our mode switch."""
+        if self.phase != Phase.REQUESTED:
+            return
+        self.phase = Phase.OFFBOARD if accepted else Phase.STREAMING
+        self.refused += not accepted
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """An attitude setpoint: ENU/FLU quaternion (w, x, y, z), thrust in [0, 1] of the maximum,
+    and optionally FLU body rates (rad/s), which then replace the attitude (type_mask)."""
+
+    quaternion: np.ndarray
+    thrust: float
+    body_rates: np.ndarray | None = None
+
+
+@dataclass
+class SetpointJoin:
+    """Pairs the thrust and the attitude setpoint of one control step, which the controller
+    publishes on two topics with the same stamp; either may arrive first."""
+
+    thrust: tuple[int, float] | None = None
+    attitude: tuple[int, np.ndarray] | None = None
+
+    def on_thrust(self, stamp_ns: int, thrust_n: float) -> tuple[np.ndarray, float] | None:
+        self.thrust = (stamp_ns, thrust_n)
+        return self._pair()
+
+    def on_attitude(self, stamp_ns: int, quaternion: np.ndarray) -> tuple[np.ndarray, float] | None:
+        self.attitude = (stamp_ns, np.asarray(quaternion, dtype=float))
+        return self._pair()
+
+    def _pair(self) -> tuple[np.ndarray, float] | None:
+        """(quaternion, thrust N) once both halves of one stamp are in."""
+        if self.thrust is None or self.attitude is None or self.thrust[0] != self.attitude[0]:
+            return None
+        pair = (self.attitude[1], self.thrust[1])
+        self.thrust = self.attitude = None
+        return pair
+
+
+# --- the link -----------------------------------------------------------------------------------
+
+@dataclass
+class LinkCounters:
+    """What the link sent, received and refused."""
+
+    heartbeats_sent: int = 0
+    poses_sent: int = 0
+    #: Poses not sent because they came faster than forward_rate_hz.
+    poses_skipped: int = 0
+    setpoints_received: int = 0
+    setpoints_sent: int = 0
+    #: Non-finite setpoints, dropped.
+    setpoints_rejected: int = 0
+    thrust_clipped: int = 0
+    #: Times the controller stopped and the stream with it.
+    stream_stops: int = 0
+    mode_requests: int = 0
+    #: Mode switches denied, or unanswered after MODE_TRIES tries.
+    mode_refused: int = 0
+    messages_received: int = 0
+    heartbeats_received: int = 0
+    #: Unsigned or badly signed frames rejected (require_signing).
+    signature_rejected: int = 0
+    #: Unsigned or badly signed frames let through (a key, but require_signing off).
+    unverified_accepted: int = 0
+    receive_errors: int = 0
+    send_errors: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dataclasses.asdict(self)
+
+
+def open_connection(config: MavlinkConfig) -> Any:
+    """The pymavlink connection for ``config.url`` (MAVLink 2)."""
+    mavlink2()
+    try:
+        return mavutil.mavlink_connection(config.url, baud=config.baud,
+                                          source_system=config.system_id,
+                                          source_component=config.component_id)
+    except ModuleNotFoundError as exc:  # pyserial is not among the pinned requirements
+        raise ConfigError(f'url: {config.url}: a serial link needs {exc.name} '
+                          f'(pip install pyserial)') from exc
+    except OSError as exc:
+        raise ConfigError(f'url: cannot open {config.url}: {exc}') from exc
+
+
+@dataclass
+class MavlinkLink:
+    """One MAVLink 2 connection to the autopilot; times are the caller's monotonic seconds."""
+
+    config: MavlinkConfig
+    connection: Any
+    start_s: float
+    counters: LinkCounters = field(default_factory=LinkCounters)
+    #: Incremented when the pose stream restarts (ODOMETRY / VISION_POSITION_ESTIMATE field).
+    reset_counter: int = 0
+    last_heartbeat_s: float | None = None
+
+    def __post_init__(self) -> None:
+        cfg, self.mav = self.config, mavlink2()
+        self.stream = OffboardStream(cfg.warmup_s, cfg.setpoint_timeout_s,
+                                     cfg.mode_request != 'none')
+        self._heartbeat = RateGate(1.0 / cfg.heartbeat_hz)
+        self._poses = RateGate(1.0 / cfg.forward_rate_hz)
+        self._setpoints = RateGate(1.0 / cfg.setpoint_rate_hz)
+        self._setpoint: Setpoint | None = None
+        self._covariance = covariance(cfg.position_std_m, cfg.attitude_std_rad)
+        if cfg.signing_key_file:
+            self.connection.setup_signing(load_signing_key(cfg.signing_key_file),
+                                          sign_outgoing=True,
+                                          allow_unsigned_callback=self._allow_unverified,
+                                          link_id=cfg.link_id)
+
+    @classmethod
+    def open(cls, config: MavlinkConfig, now: float) -> MavlinkLink:
+        """Check the key, then open the connection of ``config.url``."""
+        if config.signing_key_file:
+            load_signing_key(config.signing_key_file)
+        return cls(config, open_connection(config), now)
+
+    def close(self) -> None:
+        """Close the connection; the setpoint stream ends with it (see OffboardStream)."""
+        self.connection.close()
+
+    def _allow_unverified(self, _mav: Any, _msg_id: int) -> bool:
+        """pymavlink's verdict on an unsigned or badly signed frame (it counts rejections as
+        BAD_DATA 'Invalid signature')."""
+        if self.config.require_signing:
+            return False
+        self.counters.unverified_accepted += 1
+        return True
+
+    def _send(self, msg: Any) -> bool:
+        try:
+            self.connection.mav.send(msg)
+        except OSError:  # a serial port gone; UDP errors are swallowed by pymavlink
+            self.counters.send_errors += 1
+            return False
+        return True
+
+    # --- poses ----------------------------------------------------------------------------------
+
+    def forward_pose(self, stamp: float, position: np.ndarray, quaternion: np.ndarray) -> bool:
+        """Send a conditioned ENU/FLU pose (stamp s) if forwarding is on and it is due."""
+        if self.config.forward == 'none':
+            return False
+        if not self._poses.due(stamp):
+            self.counters.poses_skipped += 1
+            return False
+        usec = max(0, int(round(stamp * 1e6)))
+        p, q = enu_to_ned(position), attitude_enu_to_ned(quaternion)
+        if self.config.forward == 'odometry':
+            nan3 = (math.nan,) * 3
+            msg = self.mav.MAVLink_odometry_message(
+                usec, self.mav.MAV_FRAME_LOCAL_FRD, self.mav.MAV_FRAME_BODY_FRD, *p, list(q),
+                *nan3, *nan3, self._covariance, [math.nan] + [0.0] * 20, self.reset_counter,
+                self.mav.MAV_ESTIMATOR_TYPE_MOCAP, 0)
+        else:
+            msg = self.mav.MAVLink_vision_position_estimate_message(
+                usec, *p, *euler_zyx(q), self._covariance, self.reset_counter)
+        sent = self._send(msg)
+        self.counters.poses_sent += sent
+        return sent
+
+    def reset_pose_stream(self) -> None:
+        """The pose track restarted (e.g. time jumped back): tell the autopilot's estimator."""
+        self._poses.reset()
+        self.reset_counter = (self.reset_counter + 1) % 256
+
+    # --- setpoints ------------------------------------------------------------------------------
+
+    def set_setpoint(self, now: float, setpoint: Setpoint) -> bool:
+        """Take the controller's latest setpoint (streamed by :meth:`poll`); False if dropped."""
+        if not self.config.setpoints:
+            return False
+        values = [setpoint.thrust, *setpoint.quaternion,
+                  *(() if setpoint.body_rates is None else setpoint.body_rates)]
+        if not all(math.isfinite(v) for v in values):
+            self.counters.setpoints_rejected += 1
+            return False
+        self.counters.setpoints_received += 1
+        thrust = min(1.0, max(0.0, setpoint.thrust))
+        self.counters.thrust_clipped += thrust != setpoint.thrust
+        self._setpoint = dataclasses.replace(setpoint, thrust=thrust)
+        self.stream.on_setpoint(now)
+        return True
+
+    def _setpoint_msg(self, now: float, sp: Setpoint) -> Any:
+        q = attitude_enu_to_ned(sp.quaternion)
+        m = self.mav
+        if sp.body_rates is None:
+            mask = (m.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                    | m.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                    | m.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+            rates = np.zeros(3)
+        else:
+            mask, rates = m.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE, flu_to_frd(sp.body_rates)
+        boot_ms = int((now - self.start_s) * 1000) & 0xFFFFFFFF
+        return m.MAVLink_set_attitude_target_message(
+            boot_ms, self.config.target_system, self.config.target_component, mask, list(q),
+            *(float(r) for r in rates), sp.thrust)
+
+    def _mode_msg(self) -> Any:
+        m = self.mav
+        return m.MAVLink_command_long_message(
+            self.config.target_system, self.config.target_component, m.MAV_CMD_DO_SET_MODE,
+            self.stream.tries - 1, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            CUSTOM_MODES[self.config.mode_request], 0, 0, 0, 0, 0)
+
+    # --- the periodic work ----------------------------------------------------------------------
+
+    def poll(self, now: float) -> None:
+        """Read what came in, send the heartbeat and the setpoint stream when due."""
+        self._receive(now)
+        if self._heartbeat.due(now):
+            self.counters.heartbeats_sent += self._send(self.mav.MAVLink_heartbeat_message(
+                self.mav.MAV_TYPE_ONBOARD_CONTROLLER, self.mav.MAV_AUTOPILOT_INVALID, 0, 0,
+                self.mav.MAV_STATE_ACTIVE, 3))
+        stream, request = self.stream.update(now)
+        self.counters.stream_stops = self.stream.stops
+        self.counters.mode_refused = self.stream.refused
+        if stream and self._setpoints.due(now):
+            self.counters.setpoints_sent += self._send(self._setpoint_msg(now, self._setpoint))
+        elif not stream:
+            self._setpoints.reset()
+        if request:
+            self.counters.mode_requests += self._send(self._mode_msg())
+
+    def _receive(self, now: float) -> None:
+        for _ in range(MAX_READS):
+            try:
+                msg = self.connection.recv_msg()
+            except (OSError, self.mav.MAVError):
+                self.counters.receive_errors += 1
+                return
+            if msg is None:
+                return
+            self._on_message(now, msg)
+
+    def _on_message(self, now: float, msg: Any) -> None:
+        kind = msg.get_type()
+        if kind == 'BAD_DATA':
+            if 'signature' in str(msg.reason):
+                self.counters.signature_rejected += 1
+            else:
+                self.counters.receive_errors += 1
+            return
+        self.counters.messages_received += 1
+        if msg.get_srcSystem() != self.config.target_system:
+            return
+        if kind == 'HEARTBEAT' and msg.type != self.mav.MAV_TYPE_GCS:
+            self.counters.heartbeats_received += 1
+            self.last_heartbeat_s = now
+        elif kind == 'COMMAND_ACK' and msg.command == self.mav.MAV_CMD_DO_SET_MODE:
+            self.stream.on_ack(msg.result == self.mav.MAV_RESULT_ACCEPTED)
+            self.counters.mode_refused = self.stream.refused
+
+    def link_up(self, now: float) -> bool:
+        """Whether the autopilot's heartbeat was heard in the last LINK_TIMEOUT_S."""
+        return self.last_heartbeat_s is not None and now - self.last_heartbeat_s < LINK_TIMEOUT_S

@@ -1,0 +1,213 @@
+"""The MAVLink link's pure parts: ENU/FLU → NED/FRD against hand-computed values, the
+covariance layout, the signing key file, the config ranges, the rate gate, the offboard rules
+and the pairing of thrust with attitude."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from quad_core.config import ConfigError, parse
+from quad_core.rotation import quat_from_euler
+from quad_mocap_bridge.mavlink_link import (
+    ACK_TIMEOUT_S,
+    MODE_TRIES,
+    MavlinkConfig,
+    OffboardStream,
+    Phase,
+    RateGate,
+    SetpointJoin,
+    SigningKeyError,
+    attitude_enu_to_ned,
+    covariance,
+    enu_to_ned,
+    euler_zyx,
+    flu_to_frd,
+    load_signing_key,
+)
+
+H = math.sqrt(0.5)
+
+
+def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """v rotated by the unit quaternion q (w, x, y, z)."""
+    w, u = q[0], np.asarray(q[1:])
+    return v + 2 * np.cross(u, np.cross(u, v) + w * v)
+
+
+def test_position_and_rates_swap_and_flip():
+    np.testing.assert_array_equal(enu_to_ned(np.array([1.0, 2.0, 3.0])), [2.0, 1.0, -3.0])
+    np.testing.assert_array_equal(flu_to_frd(np.array([0.1, 0.2, 0.3])), [0.1, -0.2, -0.3])
+
+
+@pytest.mark.parametrize('q_enu, q_ned', [
+    ((1, 0, 0, 0), (H, 0, 0, H)),            # nose east: yaw +90° in NED
+    ((H, 0, 0, H), (1, 0, 0, 0)),            # nose north: level, yaw 0 in NED
+    ((H, H, 0, 0), (0.5, 0.5, 0.5, 0.5)),    # nose east, rolled right wing down 90°
+    ((0, 0, 0, 1), (H, 0, 0, -H)),           # nose west: yaw −90°
+])
+def test_attitude_hand_computed(q_enu, q_ned):
+    np.testing.assert_allclose(attitude_enu_to_ned(np.array(q_enu, float)), q_ned, atol=1e-15)
+
+
+def test_euler_angles_map_to_roll_minus_pitch_and_yaw_from_north():
+    """ENU (φ, θ, ψ) = (0.1, 0.2, 0.3) is NED/FRD (0.1, −0.2, π/2 − 0.3)."""
+    q = attitude_enu_to_ned(np.array(quat_from_euler(0.1, 0.2, 0.3)))
+    np.testing.assert_allclose(euler_zyx(q), (0.1, -0.2, math.pi / 2 - 0.3), atol=1e-14)
+    np.testing.assert_allclose(q, quat_from_euler(0.1, -0.2, math.pi / 2 - 0.3), atol=1e-15)
+
+
+def test_attitude_agrees_with_the_vector_conversions():
+    """A body vector seen in the world is the same arrow in both conventions."""
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        v = rng.normal(size=3)
+        q_ned = attitude_enu_to_ned(q)
+        assert q_ned[0] >= 0 and math.isclose(np.linalg.norm(q_ned), 1.0)
+        np.testing.assert_allclose(rotate(q_ned, flu_to_frd(v)), enu_to_ned(rotate(q, v)),
+                                   atol=1e-12)
+
+
+def test_covariance_upper_triangle():
+    assert math.isnan(covariance(0.0, 0.01)[0]) and covariance(0.0, 0.01)[1:] == [0.0] * 20
+    c = covariance(0.002, 0.01)
+    assert [i for i, v in enumerate(c) if v] == [0, 6, 11, 15, 18, 20]
+    assert c[0] == c[6] == c[11] == pytest.approx(4e-6)
+    assert c[15] == c[18] == c[20] == pytest.approx(1e-4)
+
+
+def test_signing_key_raw_or_hex(tmp_path):
+    raw = bytes(range(32))
+    (tmp_path / 'raw.key').write_bytes(raw)
+    (tmp_path / 'hex.key').write_text(raw.hex().upper() + '\n')
+    assert load_signing_key(tmp_path / 'raw.key') == raw
+    assert load_signing_key(tmp_path / 'hex.key') == raw
+
+
+@pytest.mark.parametrize('content', [b'x' * 31, b'x' * 33, b'', b'zz' * 32, b'ab' * 31])
+def test_signing_key_of_wrong_length_names_the_file(tmp_path, content):
+    path = tmp_path / 'bad.key'
+    path.write_bytes(content)
+    with pytest.raises(SigningKeyError, match=rf'{path}: a signing key must be 32 raw bytes '
+                                              rf'or 64 hex digits, got {len(content)} bytes'):
+        load_signing_key(path)
+
+
+def test_missing_signing_key_names_the_file(tmp_path):
+    with pytest.raises(ConfigError, match=f'{tmp_path / "nope.key"}: cannot read'):
+        load_signing_key(tmp_path / 'nope.key')
+
+
+@pytest.mark.parametrize('data, message', [
+    ({'url': 'flight.tlog'}, 'url: must start with one of udpin:'),
+    ({'url': 'firmware.elf'}, 'url: must start with one of'),
+    ({'require_signing': True}, 'require_signing: needs signing_key_file'),
+    ({'setpoint_rate_hz': 2.0}, r'setpoint_rate_hz: must be in \(2, 500\] Hz'),
+    ({'setpoint_timeout_s': 0.6}, r'setpoint_timeout_s: must be in \[0.01, 0.5\] s'),
+    ({'forward': 'att_pos_mocap'}, 'forward: must be one of vision_position_estimate'),
+    ({'mode_request': 'stabilize'}, 'mode_request: must be one of none, px4_offboard'),
+    ({'system_id': 0}, r'system_id: must be in \[1, 255\]'),
+])
+def test_config_errors_name_the_key(data, message):
+    with pytest.raises(ConfigError, match=message):
+        parse(MavlinkConfig, data, 'bridge.yaml')
+
+
+def test_config_accepts_links():
+    for url in ('udpout:127.0.0.1:14540', 'udpin:0.0.0.0:14540', 'tcp:10.0.0.2:5760',
+                '/dev/ttyACM0', ''):
+        assert parse(MavlinkConfig, {'url': url}, 'bridge.yaml').url == url
+
+
+def test_rate_gate_keeps_the_phase_through_jitter():
+    gate = RateGate(0.02)
+    jitter = np.random.default_rng(1).uniform(-0.002, 0.002, 200)
+    stamps = [10.0 + 0.01 * k + (jitter[k] if k else 0.0) for k in range(200)]
+    passed = [k for k, t in enumerate(stamps) if gate.due(t)]
+    assert len(passed) == 100  # 50 Hz out of 100 Hz, on average exactly
+    assert all(b - a in (1, 2, 3) for a, b in zip(passed, passed[1:]))
+
+
+def test_rate_gate_exact_stamps_every_other():
+    gate = RateGate(0.02)
+    assert [k for k in range(10) if gate.due(1000.0 + 0.01 * k)] == [0, 2, 4, 6, 8]
+
+
+def test_rate_gate_restarts_after_a_gap_or_time_going_back():
+    gate = RateGate(0.1)
+    assert gate.due(0.0) and not gate.due(0.05) and gate.due(0.1)
+    assert gate.due(5.0) and not gate.due(5.05)   # after a gap: phase taken from 5.0
+    assert gate.due(1.0) and not gate.due(1.05)   # back in time: restart
+
+
+def stream_until(s: OffboardStream, t0: float, t1: float, dt: float = 0.01,
+                 setpoints: bool = True) -> list[tuple[float, bool, bool]]:
+    """Run the stream from t0 to t1 (setpoints at 100 Hz when told); (t, stream, request)."""
+    out = []
+    for k in range(round((t1 - t0) / dt)):
+        t = t0 + k * dt
+        if setpoints:
+            s.on_setpoint(t)
+        out.append((t, *s.update(t)))
+    return out
+
+
+def test_offboard_streams_before_requesting_the_mode_once():
+    s = OffboardStream(warmup_s=1.0, timeout_s=0.2, request_mode=True)
+    assert s.update(0.0) == (False, False) and s.phase == Phase.IDLE
+    steps = stream_until(s, 0.0, 1.5)
+    requests = [t for t, _, request in steps if request]
+    assert all(stream for _, stream, _ in steps)
+    assert requests == [pytest.approx(1.0)] and s.phase == Phase.REQUESTED
+    s.on_ack(True)
+    assert s.phase == Phase.OFFBOARD
+    assert not any(request for _, _, request in stream_until(s, 1.5, 3.0))
+
+
+def test_offboard_retries_then_gives_up_and_a_denial_is_final():
+    s = OffboardStream(warmup_s=0.5, timeout_s=0.2, request_mode=True)
+    steps = stream_until(s, 0.0, 0.5 + ACK_TIMEOUT_S * (MODE_TRIES + 1))
+    requests = [t for t, _, request in steps if request]
+    assert requests == pytest.approx([0.5 + k * ACK_TIMEOUT_S for k in range(MODE_TRIES)])
+    assert s.phase == Phase.STREAMING and s.refused == 1
+
+    denied = OffboardStream(warmup_s=0.5, timeout_s=0.2, request_mode=True)
+    stream_until(denied, 0.0, 0.6)
+    denied.on_ack(False)
+    assert denied.phase == Phase.STREAMING and denied.refused == 1
+    assert not any(r for _, _, r in stream_until(denied, 0.6, 3.0))
+
+
+def test_offboard_stops_when_the_controller_stops_and_never_re_requests():
+    s = OffboardStream(warmup_s=0.5, timeout_s=0.2, request_mode=True)
+    stream_until(s, 0.0, 1.0)
+    s.on_ack(True)
+    quiet = stream_until(s, 1.0, 1.5, setpoints=False)
+    streaming = [t for t, stream, _ in quiet if stream]
+    assert streaming and max(streaming) <= 0.99 + 0.2 + 1e-9  # last setpoint at 0.99 s
+    assert s.phase == Phase.STOPPED and s.stops == 1
+    resumed = stream_until(s, 2.0, 4.0)
+    assert all(stream for _, stream, _ in resumed)
+    assert not any(request for _, _, request in resumed) and s.phase == Phase.STREAMING
+
+
+def test_no_mode_request_when_none_configured():
+    s = OffboardStream(warmup_s=0.5, timeout_s=0.2, request_mode=False)
+    steps = stream_until(s, 0.0, 2.0)
+    assert not any(r for _, _, r in steps) and s.phase == Phase.STREAMING
+
+
+def test_join_pairs_one_stamp_in_either_order():
+    j = SetpointJoin()
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    assert j.on_thrust(10, 15.0) is None
+    got = j.on_attitude(10, q)
+    assert got is not None and got[1] == 15.0 and np.array_equal(got[0], q)
+    assert j.on_attitude(20, q) is None and j.on_thrust(19, 1.0) is None
+    got = j.on_thrust(20, 2.0)
+    assert got is not None and got[1] == 2.0
+    assert j.on_thrust(30, 3.0) is None and j.on_attitude(40, q) is None

@@ -1,0 +1,194 @@
+"""The MAVLink link against a stand-in autopilot in another process (``mavlink_peer.py``) on
+loopback UDP: every frame decoded there, with its values, frames, rates and signatures checked;
+frames signed with a wrong key, or unsigned, rejected on both sides and counted."""
+
+from __future__ import annotations
+
+import json
+import math
+import select
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from quad_core.rotation import quat_from_euler
+from quad_mocap_bridge.mavlink_link import MavlinkConfig, MavlinkLink, Phase, Setpoint
+
+PEER = Path(__file__).with_name('mavlink_peer.py')
+POSE_Q = np.array(quat_from_euler(0.1, 0.2, 0.3))      # ENU/FLU
+SETPOINT_Q = np.array(quat_from_euler(0.05, -0.1, 0.4))
+F32 = 1e-6  # MAVLink floats are float32
+
+
+class Peer:
+    """The peer process: started, its port read, stopped by closing its stdin."""
+
+    def __init__(self, *args: str) -> None:
+        self.proc = subprocess.Popen([sys.executable, str(PEER), *args], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        ready, _, _ = select.select([self.proc.stdout], [], [], 10.0)
+        line = self.proc.stdout.readline() if ready else ''
+        if not line.startswith('PORT '):
+            self.proc.kill()
+            pytest.fail(f'peer did not start: {line!r} {self.proc.communicate()[1]}')
+        self.url = f'udpout:127.0.0.1:{int(line.split()[1])}'
+
+    def finish(self) -> dict:
+        out, err = self.proc.communicate(input='', timeout=10)
+        assert self.proc.returncode == 0, err
+        return json.loads(out)
+
+
+def keys(tmp_path: Path) -> tuple[str, str]:
+    good, wrong = tmp_path / 'good.key', tmp_path / 'wrong.key'
+    good.write_bytes(bytes(range(32)))
+    wrong.write_text(bytes(range(1, 33)).hex())
+    return str(good), str(wrong)
+
+
+def fly(link: MavlinkLink, seconds: float, setpoints_until: float = 0.0,
+        thrust: Callable[[float], float] = lambda t: 0.55) -> list[Phase]:
+    """Poll the link for ``seconds``, feeding 100 Hz poses (stamps 1000 s + k × 10 ms) and,
+    until ``setpoints_until``, 100 Hz setpoints; the stream phases seen."""
+    start, phases, k = time.monotonic(), [], 0
+    while (now := time.monotonic()) - start < seconds:
+        while k * 0.01 <= now - start:
+            link.forward_pose(1000.0 + 0.01 * k, np.array([1.0 + 0.01 * k, 2.0, 3.0]), POSE_Q)
+            if now - start < setpoints_until:
+                link.set_setpoint(now, Setpoint(SETPOINT_Q, thrust(now - start)))
+            k += 1
+        link.poll(now)
+        if not phases or phases[-1] != link.stream.phase:
+            phases.append(link.stream.phase)
+        time.sleep(0.002)
+    return phases
+
+
+def of(records: list[dict], kind: str) -> list[dict]:
+    return [r for r in records if r['type'] == kind]
+
+
+def test_signed_link_mocap_setpoints_offboard_and_forgeries_rejected(tmp_path):
+    good, wrong = keys(tmp_path)
+    peer = Peer('--key', good, '--wrong-key', wrong, '--ack', 'accept')
+    config = MavlinkConfig(url=peer.url, signing_key_file=good, require_signing=True,
+                           setpoints=True, setpoint_rate_hz=20.0, warmup_s=0.5,
+                           mode_request='px4_offboard', forward_rate_hz=50.0)
+    link = MavlinkLink.open(config, time.monotonic())
+    started = time.monotonic()
+    try:
+        phases = fly(link, 2.2, setpoints_until=1.6, thrust=lambda t: 0.55 if t < 1.0 else 1.4)
+        stopped = started + 1.6
+    finally:
+        link.close()
+    result = peer.finish()
+    records, sent = result['records'], result['sent']
+
+    assert not of(records, 'BAD_DATA')
+    assert all(r['version2'] and r['signature_block'] and r['verified'] for r in records)
+    assert {r['link_id'] for r in records} == {1} and {tuple(r['src']) for r in records} == {
+        (1, 191)}
+
+    beats = of(records, 'HEARTBEAT')
+    assert len(beats) == 3 and all(
+        (b['fields']['type'], b['fields']['autopilot']) == (18, 8) for b in beats)
+    assert np.diff([b['t'] for b in beats]) == pytest.approx([1.0, 1.0], abs=0.1)
+
+    poses = of(records, 'VISION_POSITION_ESTIMATE')
+    ks = [round((p['fields']['usec'] - 1_000_000_000) / 10_000) for p in poses]
+    assert len(ks) >= 100 and ks == list(range(0, 2 * len(ks), 2))  # 50 of the 100 Hz
+    for k, p in zip(ks, poses):
+        f = p['fields']
+        assert f['usec'] == round((1000.0 + 0.01 * k) * 1e6)
+        assert [f['x'], f['y'], f['z']] == pytest.approx([2.0, 1.0 + 0.01 * k, -3.0], abs=F32)
+        assert [f['roll'], f['pitch'], f['yaw']] == pytest.approx(
+            [0.1, -0.2, math.pi / 2 - 0.3], abs=F32)
+        assert math.isnan(f['covariance'][0]) and f['reset_counter'] == 0
+
+    targets = of(records, 'SET_ATTITUDE_TARGET')
+    times = np.array([t['t'] for t in targets])
+    assert np.all(np.diff(times) < 0.5)  # offboard: always above 2 Hz
+    assert len(targets) / (times[-1] - times[0]) == pytest.approx(20.0, rel=0.1)
+    assert stopped < times[-1] <= stopped + 0.2 + 0.02  # the stream stops after the timeout
+    expected_q = quat_from_euler(0.05, 0.1, math.pi / 2 - 0.4)
+    for t in targets:
+        f = t['fields']
+        assert (f['type_mask'], f['target_system'], f['target_component']) == (7, 1, 1)
+        assert f['q'] == pytest.approx(expected_q, abs=F32)
+    thrusts = [t['fields']['thrust'] for t in targets]
+    assert thrusts[0] == pytest.approx(0.55, abs=F32) and thrusts[-1] == 1.0  # clipped
+    assert link.counters.thrust_clipped > 0
+
+    modes = of(records, 'COMMAND_LONG')
+    assert len(modes) == 1
+    assert (modes[0]['fields']['command'], modes[0]['fields']['param1'],
+            modes[0]['fields']['param2']) == (176, 1.0, 6.0)
+    assert modes[0]['t'] - times[0] >= 0.5 - 0.01  # after the warm-up stream
+    # the real ack was taken, the forged denials before it were not
+    assert phases == [Phase.WARMING, Phase.REQUESTED, Phase.OFFBOARD, Phase.STOPPED]
+
+    c = link.counters
+    assert sent['unsigned'] == sent['wrong_key'] == 3  # 2 heartbeats and a forged denial
+    assert c.signature_rejected == sent['unsigned'] + sent['wrong_key']
+    assert c.heartbeats_received == sent['good'] - 1  # all but the one ack
+    assert (c.mode_requests, c.mode_refused, c.stream_stops) == (1, 0, 1)
+    assert c.setpoints_sent == len(targets) and c.poses_sent == len(poses)
+    assert c.heartbeats_sent == 3 and c.receive_errors == 0 and c.unverified_accepted == 0
+
+
+def test_wrong_key_rejected_both_ways(tmp_path):
+    good, wrong = keys(tmp_path)
+    peer = Peer('--key', good)
+    link = MavlinkLink.open(MavlinkConfig(url=peer.url, signing_key_file=wrong,
+                                          require_signing=True), time.monotonic())
+    try:
+        fly(link, 1.2)
+    finally:
+        link.close()
+    result = peer.finish()
+    records = result['records']
+    c = link.counters
+    assert records and all(r == {**r, 'type': 'BAD_DATA', 'reason': 'Invalid signature'}
+                           for r in records)
+    assert len(records) == c.heartbeats_sent + c.poses_sent
+    assert c.heartbeats_received == c.messages_received == 0
+    assert result['sent']['good'] > 0  # signed with the peer's key, which the link lacks
+    assert c.signature_rejected == sum(result['sent'].values())
+
+
+def test_unsigned_peer_odometry_frames_and_unverified_counted(tmp_path):
+    """A key without require_signing: frames go out signed, unsigned ones are let in (counted);
+    ODOMETRY carries the NED position, the NED/FRD quaternion and unknown velocities."""
+    good, _ = keys(tmp_path)
+    peer = Peer()
+    link = MavlinkLink.open(MavlinkConfig(url=peer.url, signing_key_file=good,
+                                          forward='odometry', forward_rate_hz=25.0),
+                            time.monotonic())
+    try:
+        fly(link, 1.1)
+    finally:
+        link.close()
+    result = peer.finish()
+    records, sent = result['records'], result['sent']
+    assert all(r['signature_block'] and not r['verified'] for r in records)  # the peer has no key
+    odometry = of(records, 'ODOMETRY')
+    assert len(odometry) >= 25
+    expected_q = quat_from_euler(0.1, -0.2, math.pi / 2 - 0.3)
+    for k, o in enumerate(odometry):
+        f = o['fields']
+        assert f['time_usec'] == round((1000.0 + 0.04 * k) * 1e6)  # 25 Hz of 100 Hz
+        assert (f['frame_id'], f['child_frame_id'], f['estimator_type']) == (20, 12, 6)
+        assert [f['x'], f['y'], f['z']] == pytest.approx([2.0, 1.0 + 0.04 * k, -3.0], abs=F32)
+        assert f['q'] == pytest.approx(expected_q, abs=F32)
+        assert all(math.isnan(f[v]) for v in ('vx', 'vy', 'vz', 'rollspeed', 'pitchspeed',
+                                              'yawspeed'))
+    c = link.counters
+    assert sent['unsigned'] == 2 and sent['good'] >= 2  # the peer signs nothing here
+    assert c.heartbeats_received == c.unverified_accepted == c.messages_received == sum(
+        sent.values())
+    assert c.signature_rejected == 0
