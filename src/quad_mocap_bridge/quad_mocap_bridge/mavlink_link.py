@@ -185,6 +185,29 @@ def mavlink2() -> ModuleType:
     return mavutil.mavlink
 
 
+def guard_replay_window(mav: Any) -> None:
+    """Make a frame with a bad signature leave the replay window as it was.
+
+    pymavlink 2.4.50 records a frame's timestamp for its (link, system, component) stream before
+    it compares the signature, so one forged frame stamped far ahead would have every genuine
+    frame after it rejected as old. Wrapped here: the window is restored when the check fails.
+    """
+    check = mav.check_signature
+
+    def checked(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        window = mav.signing.stream_timestamps
+        key = (msgbuf[-13], src_system, src_component)
+        before = window.get(key)
+        ok = check(msgbuf, src_system, src_component)
+        if not ok and before is None:
+            window.pop(key, None)
+        elif not ok:
+            window[key] = before
+        return ok
+
+    mav.check_signature = checked
+
+
 # --- timing -------------------------------------------------------------------------------------
 
 @dataclass
@@ -387,6 +410,7 @@ class MavlinkLink:
                                           sign_outgoing=True,
                                           allow_unsigned_callback=self._allow_unverified,
                                           link_id=cfg.link_id)
+            guard_replay_window(self.connection.mav)
 
     @classmethod
     def open(cls, config: MavlinkConfig, now: float) -> MavlinkLink:

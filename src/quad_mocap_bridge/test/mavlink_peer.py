@@ -9,8 +9,9 @@ then hands them over as BAD_DATA, recorded too).
 
 What it sends, all from system 1, component 1: a PX4 quadrotor HEARTBEAT for each HEARTBEAT of
 the link; after the first datagram, one more, then two unsigned and two signed with
-``--wrong-key`` (when given); for a DO_SET_MODE command, a forged "denied" COMMAND_ACK in each
-of those two ways, then the real answer (``--ack``). On exit it prints one JSON document:
+``--wrong-key`` (when given), on the genuine stream's link id with timestamps an hour ahead;
+for a DO_SET_MODE command, a forged "denied" COMMAND_ACK in each of those two ways, then the
+real answer (``--ack``). On exit it prints one JSON document:
 ``{"records": [...], "sent": {"good": n, "unsigned": n, "wrong_key": n}}``.
 """
 
@@ -33,14 +34,15 @@ mav = mavutil.mavlink
 SIGNED_FLAG = 0x01
 
 
-def signer(key: bytes | None, link_id: int) -> Any:
-    """A MAVLink encoder of system 1 / component 1, signing with ``key`` when given."""
+def signer(key: bytes | None, link_id: int, ahead_s: float = 0.0) -> Any:
+    """A MAVLink encoder of system 1 / component 1, signing with ``key`` when given, its
+    signature timestamps ``ahead_s`` in the future."""
     encoder = mav.MAVLink(None, srcSystem=1, srcComponent=1)
     if key is not None:
         encoder.signing.secret_key = key
         encoder.signing.sign_outgoing = True
         encoder.signing.link_id = link_id
-        encoder.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+        encoder.signing.timestamp = int((time.time() + ahead_s - 1420070400) * 1e5)
     return encoder
 
 
@@ -68,8 +70,8 @@ class Peer:
             self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=None,
                                     link_id=3)
         self.forgers = {'unsigned': signer(None, 0)}
-        if wrong_key is not None:
-            self.forgers['wrong_key'] = signer(wrong_key, 9)
+        if wrong_key is not None:  # on the genuine stream, far ahead: must not block it
+            self.forgers['wrong_key'] = signer(wrong_key, 3, ahead_s=3600.0)
         self.ack = ack
         self.sent = {'good': 0, 'unsigned': 0, 'wrong_key': 0}
         self.records: list[dict] = []

@@ -25,7 +25,9 @@ from quad_mocap_bridge.mavlink_link import (
     enu_to_ned,
     euler_zyx,
     flu_to_frd,
+    guard_replay_window,
     load_signing_key,
+    mavlink2,
 )
 
 H = math.sqrt(0.5)
@@ -211,3 +213,29 @@ def test_join_pairs_one_stamp_in_either_order():
     got = j.on_thrust(20, 2.0)
     assert got is not None and got[1] == 2.0
     assert j.on_thrust(30, 3.0) is None and j.on_attitude(40, q) is None
+
+
+def encoder(key: bytes, link_id: int, timestamp: int):
+    mav = mavlink2().MAVLink(None, srcSystem=1, srcComponent=1)
+    mav.signing.secret_key, mav.signing.sign_outgoing = key, True
+    mav.signing.link_id, mav.signing.timestamp = link_id, timestamp
+    return mav
+
+
+@pytest.mark.parametrize('guarded', [False, True])
+def test_a_forged_frame_stamped_ahead_does_not_lock_out_the_genuine_stream(guarded):
+    """pymavlink alone lets a badly signed frame move the replay window; guarded, it cannot."""
+    mavlink, key, now = mavlink2(), bytes(32), 10**12
+    receiver = encoder(key, 0, now)
+    receiver.robust_parsing = True
+    if guarded:
+        guard_replay_window(receiver)
+    beat = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)
+    genuine, forger = encoder(key, 3, now), encoder(bytes(range(32)), 3, now + 10**8)
+
+    def receive(frame: bytes) -> str:
+        return receiver.parse_buffer(frame)[0].get_type()
+
+    assert receive(beat.pack(genuine)) == 'HEARTBEAT'
+    assert receive(beat.pack(forger)) == 'BAD_DATA'
+    assert receive(beat.pack(genuine)) == ('HEARTBEAT' if guarded else 'BAD_DATA')
