@@ -81,13 +81,19 @@ class Airframe:
         return mixer_matrix(*self.layout, self.torque_coefficient_m)
 
     def scaled(self, mass: float = 1.0, inertia: float = 1.0, drag: float = 1.0,
-               c_tau: float = 1.0) -> Airframe:
+               c_tau: float = 1.0, thrust_coefficient: float = 1.0, kv: float = 1.0,
+               motor_time_constant: float = 1.0) -> Airframe:
         """This airframe with its uncertain parameters multiplied by the given factors."""
+        prop = self.propulsion
         return dataclasses.replace(
             self, mass_kg=self.mass_kg * mass,
             inertia_kg_m2=tuple(i * inertia for i in self.inertia_kg_m2),
             drag_n_s_m=tuple(k * drag for k in self.drag_n_s_m),
-            torque_coefficient_m=self.torque_coefficient_m * c_tau)
+            torque_coefficient_m=self.torque_coefficient_m * c_tau,
+            propulsion=dataclasses.replace(
+                prop, thrust_coefficient=prop.thrust_coefficient * thrust_coefficient,
+                kv_rad_s_per_v=prop.kv_rad_s_per_v * kv,
+                time_constant_s=prop.time_constant_s * motor_time_constant))
 
 
 def load_airframe(name_or_path: str | Path) -> Airframe:

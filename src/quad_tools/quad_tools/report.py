@@ -102,11 +102,12 @@ def write_timeseries(rec: Recording, path: Path) -> None:
     np.savetxt(path, table, delimiter=',', header=CSV_COLUMNS, comments='', fmt='%.9g')
 
 
-def replace_output(out: Path) -> None:
-    """Create ``out``, replacing a previous run's output; never an unrelated folder."""
+def replace_output(out: Path, marker: str = 'report.json') -> None:
+    """Create ``out``, replacing a previous run's output (a folder holding ``marker``); never an
+    unrelated folder."""
     if out.exists():
-        if out.is_dir() and any(out.iterdir()) and not (out / 'report.json').is_file():
-            raise ConfigError(f'--out {out}: exists and is not a previous run (no report.json); '
+        if out.is_dir() and any(out.iterdir()) and not (out / marker).is_file():
+            raise ConfigError(f'--out {out}: exists and is not a previous run (no {marker}); '
                               'refusing to replace it')
         shutil.rmtree(out) if out.is_dir() else out.unlink()
     out.mkdir(parents=True)
