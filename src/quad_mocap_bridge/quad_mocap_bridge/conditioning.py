@@ -50,6 +50,9 @@ class Counters:
     out_of_order: int = 0
     outliers: int = 0
     stale_events: int = 0
+    #: Samples the source lost (empty file cells, an object missing from a frame or repeating
+    #: its last pose): never received, so not rejections.
+    occluded: int = 0
 
     def rejected(self) -> int:
         """Poses received and not published."""
@@ -157,9 +160,12 @@ def assess(counters: Counters, previous: Counters, stale: bool, age_s: float | N
            body: str) -> tuple[bool, str]:
     """(healthy, summary) for a diagnostics period that started at ``previous``."""
     rejected = counters.rejected() - previous.rejected()
+    occluded = counters.occluded - previous.occluded
     problems = []
     if stale:
         problems.append(stale_warning(body, age_s))
+    if occluded:
+        problems.append(f'{occluded} samples occluded in the last period')
     if rejected:
         kinds = ', '.join(f'{name} {getattr(counters, name) - getattr(previous, name)}'
                           for name in REJECTIONS

@@ -70,7 +70,8 @@ class Gap:
     """A body's sample missing from a frame (empty cells: occluded)."""
 
     body: str
-    t: float
+    #: ns, on the recording's time base (as :attr:`Frame.t_ns`).
+    t_ns: int
     line: int
 
 
@@ -193,7 +194,7 @@ def read_nexus(path: str | Path, up: str = 'z', rotation: str = 'helical') -> Re
         for body, col in bodies:
             cells = _cells(rows, line, row, list(range(col, col + 6)), width, body)
             if cells is None:
-                gaps.append(Gap(body, t, line))
+                gaps.append(Gap(body, round(t * 1e9), line))
                 continue
             angle, length = scales[body]
             turn = cells[:3] * angle
@@ -272,7 +273,7 @@ def read_motive(path: str | Path, up: str = 'y') -> Recording:
         for body, col in bodies:
             cells = _cells(rows, line, row, list(range(col, col + 7)), width, body)
             if cells is None:
-                gaps.append(Gap(body, t, line))
+                gaps.append(Gap(body, round(t * 1e9), line))
                 continue
             q = np.array([cells[3], *cells[:3]])
             poses.append(BodyPose(body, *to_enu(cells[4:] * length, q, up)))
@@ -328,7 +329,7 @@ def read_euroc(path: str | Path, body: str = 'vicon0', up: str = 'z') -> Recordi
             raise _fail(path, line, 1, f'timestamp: not an integer of ns: {row[0]!r}') from None
         cells = _cells(rows, line, row, list(range(1, 8)), 8, body)
         if cells is None:
-            gaps.append(Gap(body, ns * 1e-9, line))
+            gaps.append(Gap(body, ns, line))
             continue
         pose = BodyPose(body, *to_enu(cells[:3], cells[3:], up))
         frames.append(Frame(ns, None, (pose,)))

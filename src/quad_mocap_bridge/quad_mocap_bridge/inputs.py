@@ -1,0 +1,180 @@
+"""The bridge's ``udp`` and ``replay`` inputs: the ROS side (socket, timers) of
+:mod:`~quad_mocap_bridge.vicon_receiver` and :mod:`~quad_mocap_bridge.replay`.
+
+Each hands poses to the node's ``on_sample(body, stamp_ns, position, quaternion,
+received_ns)`` and lost samples to ``on_occluded(body)``, always from the executor's thread:
+the UDP socket is read by a thread of its own that only queues datagrams and wakes the executor
+through a guard condition, so conditioning and publishing stay single-threaded.
+"""
+
+from __future__ import annotations
+
+import collections
+import socket
+import threading
+import time
+from typing import Any
+
+from rclpy.clock import Clock, ClockType
+
+from quad_core.config import ConfigError
+from quad_mocap_bridge import sources
+from quad_mocap_bridge.capture import MAX_DATAGRAM, CaptureWriter
+from quad_mocap_bridge.replay import schedule
+from quad_mocap_bridge.vicon_receiver import ViconReceiver
+
+#: Replay: how often due frames are sent, and at most how many per tick when as fast as
+#: possible (so the diagnostics and the stale watch still get their turns).
+REPLAY_TICK_S = 0.001
+REPLAY_BATCH = 500
+#: Socket receive buffer: about a second of a 100-body, 1 kHz stream.
+RECEIVE_BUFFER = 1 << 22
+
+
+class UdpInput:
+    """The live Vicon Tracker UDP Object Stream on ``udp.address:udp.port``."""
+
+    def __init__(self, node: Any) -> None:
+        cfg = node.cfg.udp
+        self.node, self.config = node, cfg
+        self.receiver = ViconReceiver(cfg)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
+        try:
+            self.sock.bind((cfg.address, cfg.port))
+        except OSError as exc:
+            self.sock.close()
+            raise ConfigError(f'udp.address, udp.port: cannot bind {cfg.address}:{cfg.port}: '
+                              f'{exc.strerror}') from exc
+        self.sock.settimeout(0.2)
+        self.capture = CaptureWriter(cfg.capture_path) if cfg.capture_path else None
+        self._queue: collections.deque = collections.deque()
+        self._stop = threading.Event()
+        self._guard = node.create_guard_condition(self._drain)
+        self._thread = threading.Thread(target=self._receive, name='vicon_udp', daemon=True)
+        self._thread.start()
+
+    def _receive(self) -> None:
+        clock = self.node.get_clock()
+        while not self._stop.is_set():
+            try:
+                datagram, (host, _) = self.sock.recvfrom(MAX_DATAGRAM)
+            except TimeoutError:
+                continue
+            except OSError:
+                return  # closed
+            self._queue.append((datagram, host, clock.now().nanoseconds))
+            self._guard.trigger()
+
+    def _drain(self) -> None:
+        while self._queue:
+            self.handle(*self._queue.popleft())
+
+    def handle(self, datagram: bytes, host: str, received_ns: int) -> None:
+        """One datagram: captured if asked, parsed, its poses conditioned and published."""
+        if self.capture is not None and self.receiver.allowed(host):
+            self.capture.write(received_ns, datagram)
+        got = self.receiver.receive(datagram, host)
+        stamp = None
+        if self.config.stamp == 'frame' and got.frame_number is not None:
+            stamp = self.receiver.frame_stamp_ns(got.frame_number)
+        for pose in got.poses:
+            self.node.on_sample(pose.body, stamp, pose.position, pose.quaternion, received_ns)
+        for body in got.occluded:
+            self.node.on_occluded(body)
+
+    def close(self) -> None:
+        self._stop.set()
+        self.sock.close()
+        self._thread.join(timeout=1.0)
+        if self.capture is not None:
+            self.capture.close()
+
+    def as_dict(self) -> dict[str, int]:
+        return self.receiver.as_dict()
+
+
+class ReplayInput:
+    """A recorded file, published at its recorded timing (scaled, looped) or at once."""
+
+    def __init__(self, node: Any) -> None:
+        cfg = node.cfg.replay
+        self.node, self.config = node, cfg
+        if not cfg.path:
+            raise ConfigError('replay.path: required with source replay')
+        try:
+            self.recording = sources.read(cfg.path, cfg.format, cfg.up, cfg.euroc_body,
+                                          cfg.nexus_rotation)
+        except (sources.MocapFileError, ValueError) as exc:
+            raise ConfigError(f'replay.path: {exc}') from exc
+        log = node.get_logger()
+        for note in self.recording.notes:
+            log.warning(note)
+        rec = self.recording
+        if rec.gaps:
+            log.warning(f'{rec.path}: {len(rec.gaps)} occluded samples (empty cells), the '
+                        f'first of {rec.gaps[0].body} at line {rec.gaps[0].line}')
+        log.info(f'replaying {rec.path} ({rec.format}): {len(rec.frames)} frames of '
+                 f'{", ".join(rec.bodies)}, rate factor {cfg.rate_factor:g}'
+                 f'{", looped" if cfg.loop else ""}')
+        self.frames_sent = self.poses_sent = self.poses_accepted = self.gaps_sent = 0
+        self.loops, self.done = 0, False
+        self._schedule = None
+        self._gap = 0
+        self._next = None
+        self._start = 0.0
+        #: When the subscribers asked for were first there.
+        self._matched: float | None = None
+        node.create_timer(REPLAY_TICK_S, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _tick(self) -> None:
+        if self.done:
+            return
+        if self._schedule is None and not self._begin():
+            return
+        sent, elapsed = 0, time.monotonic() - self._start
+        while self._next is not None and sent < REPLAY_BATCH and self._next.due_s <= elapsed:
+            self._publish(self._next)
+            self._next, sent = next(self._schedule, None), sent + 1
+        if self._next is None:
+            self.done = True
+            self.node.get_logger().info(
+                f'replay finished: {self.frames_sent} frames, {self.poses_accepted} of '
+                f'{self.poses_sent} poses published, {self.gaps_sent} occluded samples')
+
+    def _begin(self) -> bool:
+        clock = self.node.get_clock()
+        now = clock.now().nanoseconds
+        if clock.ros_time_is_active and now == 0:
+            return False  # simulation time has not started
+        pub = self.node.track(self.node.cfg.body).pub
+        if pub.get_subscription_count() < self.config.wait_subscribers:
+            return False
+        if self._matched is None:
+            self._matched = time.monotonic()
+        if time.monotonic() - self._matched < self.config.start_delay_s:
+            return False
+        self._schedule = schedule(self.recording, self.config.rate_factor, self.config.loop,
+                                  now, self.node.cfg.latency_s)
+        self._next, self._start = next(self._schedule, None), time.monotonic()
+        return True
+
+    def _publish(self, item: Any) -> None:
+        if item.loop != self.loops:
+            self.loops, self._gap = item.loop, 0
+        gaps = self.recording.gaps
+        while self._gap < len(gaps) and gaps[self._gap].t_ns <= item.frame.t_ns:
+            self.node.on_occluded(gaps[self._gap].body)
+            self._gap, self.gaps_sent = self._gap + 1, self.gaps_sent + 1
+        received = self.node.get_clock().now().nanoseconds
+        for pose in item.frame.poses:
+            self.poses_sent += 1
+            self.poses_accepted += self.node.on_sample(pose.body, item.stamp_ns, pose.position,
+                                                       pose.quaternion, received)
+        self.frames_sent += 1
+
+    def as_dict(self) -> dict[str, Any]:
+        return {'path': str(self.recording.path), 'format': self.recording.format,
+                'frames': len(self.recording.frames), 'frames_sent': self.frames_sent,
+                'poses_sent': self.poses_sent, 'poses_published': self.poses_accepted,
+                'gaps': self.gaps_sent, 'loops': self.loops, 'done': self.done}

@@ -1,0 +1,80 @@
+"""When and with which stamp each frame of a recording is replayed (pure: no ROS).
+
+Frames go out at their recorded spacing divided by ``rate_factor`` (0: as fast as possible),
+once or looped. Stamps: a file's capture time as it is; a receive time less ``latency_s``;
+seconds from the start of a take added to the moment the replay started. Each loop adds one
+recording span (last − first frame, plus one median frame period) to the stamps, so they keep
+increasing and the conditioner's order check still holds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from quad_core.config import spec
+from quad_core.mocap_frames import UP_AXES
+from quad_mocap_bridge.sources import FORMATS, NEXUS_ROTATIONS, Frame, Recording
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """The ``replay.*`` parameters of the bridge."""
+
+    #: The file (or bag folder) to replay.
+    path: str = spec('')
+    format: str = spec('auto', choices=('auto', *FORMATS))
+    #: Recorded speed × this; 0: as fast as possible.
+    rate_factor: float = spec(1.0, low=0.0, high=1000.0)
+    loop: bool = spec(False)
+    #: The source's vertical axis; empty: the format's own (Motive y, the others z).
+    up: str = spec('', choices=('', *UP_AXES))
+    nexus_rotation: str = spec('helical', choices=NEXUS_ROTATIONS)
+    #: The body name of a EuRoC file (it names none).
+    euroc_body: str = spec('vicon0')
+    #: Start once the configured body's pose topic has this many subscribers (best-effort
+    #: poses sent before a subscriber matched are lost to it).
+    wait_subscribers: int = spec(0, low=0, high=100)
+    #: Then wait this long more (discovery finishes on the subscriber's side a little later).
+    start_delay_s: float = spec(0.0, low=0.0, high=60.0, unit='s')
+
+
+@dataclass(frozen=True)
+class Scheduled:
+    """One frame to publish."""
+
+    #: Seconds after the replay's start at which it is due (0 for all when as fast as possible).
+    due_s: float
+    #: The stamp of its poses, ns.
+    stamp_ns: int
+    frame: Frame
+    loop: int
+
+
+def span_ns(recording: Recording) -> int:
+    """The stamp offset of one loop: the recording's span plus one median frame period."""
+    times = np.array([f.t_ns for f in recording.frames], dtype=np.int64)
+    if len(times) < 2:
+        return 1
+    return int(times[-1] - times[0] + max(int(np.median(np.diff(times))), 1))
+
+
+def schedule(recording: Recording, rate_factor: float, loop: bool, start_ns: int,
+             latency_s: float) -> Iterator[Scheduled]:
+    """Every frame with its due time and stamp; endless when ``loop``."""
+    if not recording.frames:
+        return
+    first, span = recording.frames[0].t_ns, span_ns(recording)
+    offset = {'capture': 0, 'receive': -round(latency_s * 1e9),
+              'relative': start_ns - first}[recording.time_kind]
+    k = 0
+    while True:
+        for frame in recording.frames:
+            elapsed = frame.t_ns - first + k * span
+            due = elapsed * 1e-9 / rate_factor if rate_factor > 0 else 0.0
+            yield Scheduled(due, frame.t_ns + offset + k * span, frame, k)
+        if not loop:
+            return
+        k += 1
