@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from quad_core.config import ConfigError
-from quad_tools import campaign_report, evaluate, plots, report, sampling
+from quad_tools import campaign_report, compare, evaluate, plots, report, sampling
 from quad_tools.bag.cli import main_bag
 from quad_tools.fly import fly
 from quad_tools.runner import prepare_file, simulate
@@ -120,6 +120,8 @@ def _parser() -> argparse.ArgumentParser:
     sub.add_parser('bag', help='bag tools: quad bag repair BAG', add_help=False)
     evaluate.add_arguments(sub.add_parser('eval', help='report, timeseries and plots of a '
                                                       'recorded flight (a rosbag2 bag)'))
+    compare.add_arguments(sub.add_parser('compare', help='fly several controllers on the same '
+                                                         'scenarios: compare.md, .json, plots'))
     campaign_report.add_arguments(sub.add_parser(
         'campaign', help='robustness campaign: sweep uncertainty, disturbances and sensing '
                          'for each controller, locally or on a Dask scheduler'))
@@ -139,6 +141,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == 'eval':
         return evaluate.main_eval(args)
+    if args.command == 'compare':
+        return compare.main_compare(args)
     if args.command == 'campaign':
         return campaign_report.main_campaign(args, progress_printer)
     if args.command == 'demo':

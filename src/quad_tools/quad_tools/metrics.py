@@ -1,4 +1,5 @@
-"""Tracking metrics accumulated step by step, so a batch's memory does not grow with its length."""
+"""Tracking metrics accumulated step by step, so a batch's memory does not grow with its length,
+and the control-effort metrics of a recorded flight (``./quad compare``)."""
 
 from __future__ import annotations
 
@@ -59,3 +60,26 @@ class BatchMetrics:
     def rmse(self) -> np.ndarray:
         """3D position RMSE over the whole run, m."""
         return np.sqrt(self.sum_sq / max(self.steps, 1))
+
+
+def total_variation_v_per_s(voltage: np.ndarray, duration_s: float) -> float:
+    """Chattering index: Σ_k Σ_i |V_i[k+1] − V_i[k]| over the four motor voltages (T, 4),
+    per second of flight, V/s. A smooth law scores near the voltage swings the manoeuvre needs;
+    a chattering one adds up every switch."""
+    return float(np.abs(np.diff(voltage, axis=0)).sum() / duration_s)
+
+
+def saturation_s(voltage: np.ndarray, voltage_max_v: float, period_s: float) -> float:
+    """Seconds during which any motor was commanded at 0 V or at ``voltage_max_v``."""
+    at_limit = (voltage <= 0.0) | (voltage >= voltage_max_v * (1.0 - 1e-9))
+    return float(at_limit.any(axis=1).sum() * period_s)
+
+
+def rmse_per_segment(error: np.ndarray, segment: np.ndarray, count: int) -> np.ndarray:
+    """3D RMSE (count,) of the samples in each segment index; NaN for a segment never flown."""
+    out = np.full(count, np.nan)
+    for i in range(count):
+        picked = error[segment == i]
+        if len(picked):
+            out[i] = math.sqrt(float(np.mean(picked ** 2)))
+    return out

@@ -109,3 +109,27 @@ def write_plots(rec: Recording, folder: Path) -> list[Path]:
             paths.append(folder / f'{name}.png')
             draw(rec, paths[-1])
     return paths
+
+
+def error_overlay(recordings: dict[str, Recording], impulses: list[float], title: str,
+                  path: Path) -> None:
+    """``./quad compare``: the 3D error of each controller over the whole run and, per impulse,
+    from 0.5 s before it to 3 s after."""
+    fig, axes = plt.subplots(1, 1 + len(impulses), figsize=(9 + 4 * len(impulses), 4),
+                             squeeze=False)
+    fig.suptitle(title)
+    windows = [(-np.inf, np.inf)] + [(t - 0.5, t + 3.0) for t in impulses]
+    for ax, (start, end) in zip(axes[0], windows):
+        for name, rec in recordings.items():
+            keep = (rec.t >= start) & (rec.t <= end)
+            step = max(1, int(keep.sum()) // MAX_POINTS)
+            ax.plot(rec.t[keep][::step], rec.error[keep][::step], lw=1.0, label=name)
+        ax.set_xlabel('t (s)')
+        ax.set_ylabel('3D error (m)')
+        ax.set_yscale('log')  # errors from sensor noise (mm) to divergence (m) on one axis
+        ax.set_ylim(bottom=1e-4)
+        ax.grid(alpha=0.3, which='both')
+        if np.isfinite(start):
+            ax.set_title(f'impulse at {start + 0.5:g} s')
+    axes[0, 0].legend(fontsize=8)
+    _save(fig, path)

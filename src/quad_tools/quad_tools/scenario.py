@@ -21,6 +21,18 @@ DEFAULT_TOPICS = (
 NODE_NAMES = ('recorder', 'quad_mocap_bridge', 'quad_smc', 'quad_sim')
 
 
+@dataclass(frozen=True)
+class PaperFigures:
+    """What the paper reports for an experiment, carried into report.json beside the measured."""
+
+    #: Where in the paper, e.g. 'Section 4, Fig. 11'.
+    source: str = spec()
+    #: Peak 3D error after the disturbance, m.
+    peak_error_m: float | None = spec(None, low=0.0, unit='m')
+    #: Time from the disturbance until back in the recovery band, s.
+    recovery_s: float | None = spec(None, low=0.0, unit='s')
+
+
 @dataclass(frozen=True, kw_only=True)
 class Scenario(SimScenario, SmcScenario):
     """One experiment: the simulator's and the controller's sections, and the runner's own."""
@@ -37,6 +49,8 @@ class Scenario(SimScenario, SmcScenario):
     record: tuple[str, ...] = spec(DEFAULT_TOPICS)
     #: ``./quad fly``: extra parameters per node, by node name (each node validates its own).
     nodes: dict[str, dict] | None = spec(None)
+    #: The paper's figures for this experiment, for the report.
+    paper: PaperFigures | None = spec(None)
 
     def __post_init__(self) -> None:
         substeps = round(1.0 / self.control_rate_hz / self.plant_step_s)
