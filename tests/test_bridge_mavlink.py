@@ -1,0 +1,178 @@
+"""The bridge node's MAVLink link over real DDS and real UDP: this process publishes mocap poses
+and the controller's thrust and attitude setpoint; the bridge runs as its own process; a
+pymavlink autopilot (src/quad_mocap_bridge/test/mavlink_peer.py) in a third process receives
+what the bridge forwards, signed, and checks it. A bad key file fails the node at start."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, QuaternionStamped, WrenchStamped
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+
+from quad_core import messages as m
+from quad_core.airframe import load_airframe
+from quad_core.rotation import quat_from_euler
+
+ROOT = Path(__file__).resolve().parents[1]
+PEER = ROOT / 'src/quad_mocap_bridge/test/mavlink_peer.py'
+BRIDGE = 'quad_mocap_bridge'
+RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+F32 = 1e-6
+_domains = itertools.count()
+pytestmark = pytest.mark.filterwarnings('ignore:module .sre_:DeprecationWarning')
+
+
+@pytest.fixture
+def env() -> dict[str, str]:
+    domain = 1 + (os.getpid() * 17 + 50 + next(_domains)) % 100
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1')
+    env.pop('ROS_LOCALHOST_ONLY', None)
+    return env
+
+
+def start_bridge(env: dict[str, str], **values: object) -> subprocess.Popen:
+    args = [a for k, v in values.items() for a in ('-p', f'{k}:={v}')]
+    return subprocess.Popen([sys.executable, '-m', 'quad_mocap_bridge.bridge_node',
+                             '--ros-args', *args], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def start_peer(key: Path) -> tuple[subprocess.Popen, str]:
+    peer = subprocess.Popen([sys.executable, str(PEER), '--key', str(key)],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    ready, _, _ = select.select([peer.stdout], [], [], 10.0)
+    line = peer.stdout.readline() if ready else ''
+    assert line.startswith('PORT '), (line, peer.kill(), peer.communicate())
+    return peer, f'udpout:127.0.0.1:{int(line.split()[1])}'
+
+
+def test_bridge_forwards_mocap_and_setpoints_to_a_signed_autopilot(tmp_path, env,
+                                                                   monkeypatch):
+    key = tmp_path / 'link.key'
+    key.write_bytes(os.urandom(32))
+    peer, url = start_peer(key)
+    body = f'quad_{os.getpid()}'
+    bridge = start_bridge(env, body=body, diagnostics_period_s=0.2, **{
+        'mavlink.url': url, 'mavlink.signing_key_file': str(key),
+        'mavlink.require_signing': 'true', 'mavlink.setpoints': 'true',
+        'mavlink.warmup_s': 0.5, 'mavlink.mode_request': 'px4_offboard'})
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    context = Context()
+    rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
+    node = rclpy.create_node('mavlink_test_source', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    statuses: list[dict] = []
+
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        statuses.extend({'name': s.name, 'level': s.level, 'message': s.message,
+                         **{kv.key: kv.value for kv in s.values}} for s in msg.status)
+
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, RELIABLE)
+    poses = node.create_publisher(PoseStamped, '/quad_sim/mocap/pose', qos_profile_sensor_data)
+    wrench = node.create_publisher(WrenchStamped, '/quad_smc/wrench', RELIABLE)
+    attitude = node.create_publisher(QuaternionStamped, '/quad_smc/attitude_setpoint', RELIABLE)
+    frame = load_airframe('paper_table1')
+    p = frame.propulsion
+    f_max = 4 * p.thrust_coefficient * (p.kv_rad_s_per_v * p.voltage_max_v) ** 2
+    q_pose, q_set = quat_from_euler(0.1, 0.2, 0.3), quat_from_euler(0.05, -0.1, 0.4)
+
+    def spin(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.005)
+
+    try:
+        deadline = time.monotonic() + 15.0
+        while min(pub.get_subscription_count() for pub in (poses, wrench, attitude)) == 0:
+            assert time.monotonic() < deadline and bridge.poll() is None, 'no bridge'
+            spin(0.05)
+        spin(0.3)  # let the matches settle on the bridge's side too
+        for k in range(150):  # 1.5 s at 100 Hz
+            t = 1000.0 + 0.01 * k
+            poses.publish(m.pose_msg(t, [1.0 + 0.01 * k, 2.0, 3.0], q_pose))
+            sp = QuaternionStamped()
+            sp.header.stamp = m.to_time(t)
+            o = sp.quaternion
+            o.w, o.x, o.y, o.z = q_set
+            thrust = WrenchStamped()
+            thrust.header.stamp, thrust.wrench.force.z = m.to_time(t), 0.5 * f_max
+            attitude.publish(sp)  # before its thrust: the bridge pairs them by stamp
+            wrench.publish(thrust)
+            spin(0.01)
+        spin(0.6)
+        bridge.send_signal(signal.SIGINT)
+        _, err = bridge.communicate(timeout=10)
+        out, peer_err = peer.communicate(input='', timeout=10)
+    finally:
+        for proc in (bridge, peer):
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert bridge.returncode == 0, err
+    assert peer.returncode == 0, peer_err
+    result = json.loads(out)
+    records = result['records']
+    assert records and all(r['signature_block'] and r['verified'] for r in records)
+
+    forwarded = [r['fields'] for r in records if r['type'] == 'VISION_POSITION_ESTIMATE']
+    ks = [round((f['usec'] - 1_000_000_000) / 10_000) for f in forwarded]
+    assert len(ks) >= 60 and all(b - a >= 2 for a, b in zip(ks, ks[1:]))  # ≤ 50 of 100 Hz
+    for k, f in zip(ks, forwarded):
+        assert [f['x'], f['y'], f['z']] == pytest.approx([2.0, 1.0 + 0.01 * k, -3.0], abs=F32)
+        assert [f['roll'], f['pitch'], f['yaw']] == pytest.approx(
+            [0.1, -0.2, math.pi / 2 - 0.3], abs=F32)
+
+    targets = [r['fields'] for r in records if r['type'] == 'SET_ATTITUDE_TARGET']
+    assert len(targets) >= 50  # 50 Hz for about 1.5 s
+    assert all(t['thrust'] == pytest.approx(0.5, abs=F32) and t['type_mask'] == 7 and
+               t['q'] == pytest.approx(quat_from_euler(0.05, 0.1, math.pi / 2 - 0.4), abs=F32)
+               for t in targets)
+    modes = [r['fields'] for r in records if r['type'] == 'COMMAND_LONG']
+    assert [(c['command'], c['param2']) for c in modes] == [(176, 6.0)]
+
+    link = [s for s in statuses if s['name'] == f'{BRIDGE}: mavlink']
+    assert link, statuses[-3:]
+    last = link[-1]
+    assert int(last['poses_sent']) == len(forwarded)
+    assert int(last['setpoints_sent']) == len(targets)
+    assert last['link_up'] == 'True' and last['phase'] == 'stopped'
+    assert int(last['stream_stops']) == 1 and int(last['mode_refused']) == 0
+    assert int(last['signature_rejected']) == result['sent']['unsigned'] > 0
+    assert any(s['level'] == b'\x01' and 'signature_rejected' in s['message'] for s in link)
+
+
+def test_bad_signing_key_file_fails_the_node_naming_it(tmp_path, env):
+    key = tmp_path / 'short.key'
+    key.write_bytes(b'0123456789')
+    bridge = start_bridge(env, **{'mavlink.url': 'udpout:127.0.0.1:9',
+                                  'mavlink.signing_key_file': str(key)})
+    try:
+        _, err = bridge.communicate(timeout=15)
+    finally:
+        if bridge.poll() is None:
+            bridge.kill()
+            bridge.communicate()
+    assert bridge.returncode == 2, err
+    assert f'{key}: a signing key must be 32 raw bytes or 64 hex digits, got 10 bytes' in err
+    assert 'Traceback' not in err
