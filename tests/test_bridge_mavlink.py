@@ -150,6 +150,9 @@ def test_bridge_forwards_mocap_and_setpoints_to_a_signed_autopilot(tmp_path, env
                for t in targets)
     modes = [r['fields'] for r in records if r['type'] == 'COMMAND_LONG']
     assert [(c['command'], c['param2']) for c in modes] == [(176, 6.0)]
+    syncs = [r['fields'] for r in records if r['type'] == 'TIMESYNC']  # on the node's clock
+    assert [s['ts1'] for s in syncs] == [123_456_789]
+    assert abs(syncs[0]['tc1'] - time.time_ns()) < 30e9
 
     link = [s for s in statuses if s['name'] == f'{BRIDGE}: mavlink']
     assert link, statuses[-3:]
@@ -158,6 +161,7 @@ def test_bridge_forwards_mocap_and_setpoints_to_a_signed_autopilot(tmp_path, env
     assert int(last['setpoints_sent']) == len(targets)
     assert last['link_up'] == 'True' and last['phase'] == 'stopped'
     assert int(last['stream_stops']) == 1 and int(last['mode_refused']) == 0
+    assert int(last['timesync_replies']) == 1
     assert int(last['signature_rejected']) == result['sent']['unsigned'] > 0
     assert any(s['level'] == b'\x01' and 'signature_rejected' in s['message'] for s in link)
 

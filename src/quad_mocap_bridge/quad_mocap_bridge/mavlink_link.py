@@ -10,7 +10,9 @@ it sends:
   MAVLink NED/FRD, at most ``forward_rate_hz`` on the pose stamps, stamped in µs from the pose
   stamp;
 - the latest setpoint as ``SET_ATTITUDE_TARGET`` (#82) at ``setpoint_rate_hz`` (> 2 Hz, as
-  offboard requires), while the controller keeps sending them (:class:`OffboardStream`).
+  offboard requires), while the controller keeps sending them (:class:`OffboardStream`);
+- answers to the autopilot's ``TIMESYNC`` requests, on the clock of the pose stamps, which is
+  how PX4 maps those stamps onto its own clock.
 
 Signing (MAVLink 2 only): with a key every outgoing frame is signed; with ``require_signing``
 every incoming frame that is unsigned or badly signed is rejected and counted.
@@ -21,6 +23,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -364,6 +368,8 @@ class LinkCounters:
     #: Unsigned or badly signed frames let through (a key, but require_signing off).
     unverified_accepted: int = 0
     receive_errors: int = 0
+    #: TIMESYNC requests of the autopilot answered (so it can map our µs stamps onto its clock).
+    timesync_replies: int = 0
     send_errors: int = 0
 
     def as_dict(self) -> dict[str, int]:
@@ -395,6 +401,8 @@ class MavlinkLink:
     #: Incremented when the pose stream restarts (ODOMETRY / VISION_POSITION_ESTIMATE field).
     reset_counter: int = 0
     last_heartbeat_s: float | None = None
+    #: The clock of the pose stamps (ns), which TIMESYNC replies report.
+    clock_ns: Callable[[], int] = time.time_ns
 
     def __post_init__(self) -> None:
         cfg, self.mav = self.config, mavlink2()
@@ -413,11 +421,12 @@ class MavlinkLink:
             guard_replay_window(self.connection.mav)
 
     @classmethod
-    def open(cls, config: MavlinkConfig, now: float) -> MavlinkLink:
+    def open(cls, config: MavlinkConfig, now: float,
+             clock_ns: Callable[[], int] = time.time_ns) -> MavlinkLink:
         """Check the key, then open the connection of ``config.url``."""
         if config.signing_key_file:
             load_signing_key(config.signing_key_file)
-        return cls(config, open_connection(config), now)
+        return cls(config, open_connection(config), now, clock_ns=clock_ns)
 
     def close(self) -> None:
         """Close the connection; the setpoint stream ends with it (see OffboardStream)."""
@@ -555,6 +564,9 @@ class MavlinkLink:
         elif kind == 'COMMAND_ACK' and msg.command == self.mav.MAV_CMD_DO_SET_MODE:
             self.stream.on_ack(msg.result == self.mav.MAV_RESULT_ACCEPTED)
             self.counters.mode_refused = self.stream.refused
+        elif kind == 'TIMESYNC' and msg.tc1 == 0:  # a request; the answer carries our time
+            self.counters.timesync_replies += self._send(
+                self.mav.MAVLink_timesync_message(self.clock_ns(), msg.ts1))
 
     def link_up(self, now: float) -> bool:
         """Whether the autopilot's heartbeat was heard in the last LINK_TIMEOUT_S."""

@@ -63,7 +63,8 @@ class MavlinkOutput:
     def __init__(self, node: Node, cfg: LinkParams) -> None:
         self.node, self.cfg = node, cfg
         self.max_thrust_n = max_thrust_n(cfg.airframe) if cfg.setpoints else 0.0
-        self.link = MavlinkLink.open(cfg, time.monotonic())
+        self.link = MavlinkLink.open(cfg, time.monotonic(),
+                                     clock_ns=lambda: node.get_clock().now().nanoseconds)
         self.join = SetpointJoin()
         self._reported = LinkCounters()
         if cfg.setpoints:

@@ -8,10 +8,11 @@ With ``--key`` it signs what it sends and rejects unsigned or badly signed frame
 then hands them over as BAD_DATA, recorded too).
 
 What it sends, all from system 1, component 1: a PX4 quadrotor HEARTBEAT for each HEARTBEAT of
-the link; after the first datagram, one more, then two unsigned and two signed with
-``--wrong-key`` (when given), on the genuine stream's link id with timestamps an hour ahead;
-for a DO_SET_MODE command, a forged "denied" COMMAND_ACK in each of those two ways, then the
-real answer (``--ack``). On exit it prints one JSON document:
+the link; after the first datagram, one more and a TIMESYNC request (ts1 = 123456789), then
+two unsigned heartbeats and two signed with ``--wrong-key`` (when given), on the genuine
+stream's link id with timestamps an hour ahead; for a DO_SET_MODE command, a forged "denied"
+COMMAND_ACK in each of those two ways, then the real answer (``--ack``). On exit it prints one
+JSON document:
 ``{"records": [...], "sent": {"good": n, "unsigned": n, "wrong_key": n}}``.
 """
 
@@ -32,6 +33,8 @@ os.environ['MAVLINK20'] = '1'
 mavutil.set_dialect(mavutil.current_dialect)
 mav = mavutil.mavlink
 SIGNED_FLAG = 0x01
+#: The peer's "time" in its TIMESYNC request, which the answer must echo.
+TIMESYNC_TS1 = 123_456_789
 
 
 def signer(key: bytes | None, link_id: int, ahead_s: float = 0.0) -> Any:
@@ -95,6 +98,7 @@ class Peer:
         if not self.injected:
             self.injected = True
             self.send(self.heartbeat())
+            self.send(mav.MAVLink_timesync_message(0, TIMESYNC_TS1))
             for _ in range(2):
                 self.forge(self.heartbeat())
         kind = msg.get_type()

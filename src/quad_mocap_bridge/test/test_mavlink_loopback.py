@@ -52,16 +52,17 @@ def keys(tmp_path: Path) -> tuple[str, str]:
 
 
 def fly(link: MavlinkLink, seconds: float, setpoints_until: float = 0.0,
-        thrust: Callable[[float], float] = lambda t: 0.55) -> tuple[list[Phase], float]:
+        thrust: Callable[[float], float] = lambda t: 0.55,
+        rates: np.ndarray | None = None) -> tuple[list[Phase], float]:
     """Poll the link for ``seconds``, feeding 100 Hz poses (stamps 1000 s + k × 10 ms) and,
-    until ``setpoints_until``, 100 Hz setpoints; (the stream phases seen, when the last
-    setpoint was given, ms on the link's clock)."""
+    until ``setpoints_until``, 100 Hz setpoints (with body rates if given); (the stream phases
+    seen, when the last setpoint was given, ms on the link's clock)."""
     start, phases, k, last = time.monotonic(), [], 0, math.nan
     while (now := time.monotonic()) - start < seconds:
         while k * 0.01 <= now - start:
             link.forward_pose(1000.0 + 0.01 * k, np.array([1.0 + 0.01 * k, 2.0, 3.0]), POSE_Q)
             if now - start < setpoints_until:
-                link.set_setpoint(now, Setpoint(SETPOINT_Q, thrust(now - start)))
+                link.set_setpoint(now, Setpoint(SETPOINT_Q, thrust(now - start), rates))
                 last = (now - link.start_s) * 1000
             k += 1
         link.poll(now)
@@ -139,7 +140,10 @@ def test_signed_link_mocap_setpoints_offboard_and_forgeries_rejected(tmp_path):
     c = link.counters
     assert sent['unsigned'] == sent['wrong_key'] == 3  # 2 heartbeats and a forged denial
     assert c.signature_rejected == sent['unsigned'] + sent['wrong_key']
-    assert c.heartbeats_received == sent['good'] - 1  # all but the one ack
+    assert c.heartbeats_received == sent['good'] - 2  # all but the ack and the TIMESYNC
+    syncs = of(records, 'TIMESYNC')
+    assert len(syncs) == c.timesync_replies == 1 and syncs[0]['fields']['ts1'] == 123_456_789
+    assert abs(syncs[0]['fields']['tc1'] - time.time_ns()) < 5e9  # the link's (wall) clock
     assert (c.mode_requests, c.mode_refused, c.stream_stops) == (1, 0, 1)
     assert c.setpoints_sent == len(targets) and c.poses_sent == len(poses)
     assert c.heartbeats_sent == 3 and c.receive_errors == 0 and c.unverified_accepted == 0
@@ -167,14 +171,15 @@ def test_wrong_key_rejected_both_ways(tmp_path):
 
 def test_unsigned_peer_odometry_frames_and_unverified_counted(tmp_path):
     """A key without require_signing: frames go out signed, unsigned ones are let in (counted);
-    ODOMETRY carries the NED position, the NED/FRD quaternion and unknown velocities."""
+    ODOMETRY carries the NED position, the NED/FRD quaternion and unknown velocities; body-rate
+    setpoints go out in FRD with the attitude ignored."""
     good, _ = keys(tmp_path)
     peer = Peer()
-    link = MavlinkLink.open(MavlinkConfig(url=peer.url, signing_key_file=good,
+    link = MavlinkLink.open(MavlinkConfig(url=peer.url, signing_key_file=good, setpoints=True,
                                           forward='odometry', forward_rate_hz=25.0),
                             time.monotonic())
     try:
-        fly(link, 1.1)
+        fly(link, 1.1, setpoints_until=1.1, rates=np.array([0.1, 0.2, 0.3]))
     finally:
         link.close()
     result = peer.finish()
@@ -191,8 +196,13 @@ def test_unsigned_peer_odometry_frames_and_unverified_counted(tmp_path):
         assert f['q'] == pytest.approx(expected_q, abs=F32)
         assert all(math.isnan(f[v]) for v in ('vx', 'vy', 'vz', 'rollspeed', 'pitchspeed',
                                               'yawspeed'))
+    targets = [t['fields'] for t in of(records, 'SET_ATTITUDE_TARGET')]
+    assert len(targets) >= 40 and all(
+        (t['type_mask'], t['thrust']) == (128, pytest.approx(0.55, abs=F32)) and
+        [t['body_roll_rate'], t['body_pitch_rate'], t['body_yaw_rate']] == pytest.approx(
+            [0.1, -0.2, -0.3], abs=F32) for t in targets)
     c = link.counters
-    assert sent['unsigned'] == 2 and sent['good'] >= 2  # the peer signs nothing here
-    assert c.heartbeats_received == c.unverified_accepted == c.messages_received == sum(
-        sent.values())
+    assert sent['unsigned'] == 2 and sent['good'] >= 3  # the peer signs nothing here
+    assert c.unverified_accepted == c.messages_received == sum(sent.values())
+    assert c.heartbeats_received == sum(sent.values()) - 1  # and a TIMESYNC request
     assert c.signature_rejected == 0
