@@ -15,6 +15,7 @@ from quad_mocap_bridge.mavlink_link import (
     ACK_TIMEOUT_S,
     MODE_TRIES,
     MavlinkConfig,
+    MavlinkLink,
     OffboardStream,
     Phase,
     RateGate,
@@ -239,3 +240,10 @@ def test_a_forged_frame_stamped_ahead_does_not_lock_out_the_genuine_stream(guard
     assert receive(beat.pack(genuine)) == 'HEARTBEAT'
     assert receive(beat.pack(forger)) == 'BAD_DATA'
     assert receive(beat.pack(genuine)) == ('HEARTBEAT' if guarded else 'BAD_DATA')
+
+
+def test_a_serial_link_that_cannot_open_is_a_config_error():
+    """No such device (or no pyserial, which the pinned requirements lack): an error naming the
+    url key, not a traceback."""
+    with pytest.raises(ConfigError, match='url: .*/dev/quad_no_such_tty'):
+        MavlinkLink.open(MavlinkConfig(url='/dev/quad_no_such_tty'), 0.0)
