@@ -134,7 +134,7 @@ def markdown(entries: list[dict]) -> str:
         if paper is not None:
             cells = {'peak_error_m': paper['peak_error_m'], 'recovery_s': paper['recovery_s']}
             lines.append(f"| paper ({paper['source']}) | "
-                         + ' | '.join(_cell(cells.get(c)) if c in cells else ''
+                         + ' | '.join('' if cells.get(c) is None else _cell(cells[c])
                                       for c in COLUMNS) + ' |')
         for row in entry['results']:
             lines.append(f"| {row['controller']} | "
