@@ -32,6 +32,7 @@ from quad_sim.disturbance import PULSE, schedule
 from quad_sim.plant import ROTOR, Plant
 from quad_sim.scenario import SimScenario
 from quad_sim.sensors import SensorSuite, true_imu, true_pose
+from quad_sim.vicon_emitter import ViconEmitter
 
 #: Reliable with a deep history, so that a recorder that lags behind is never starved.
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -68,6 +69,11 @@ class SimParams:
     start_subscribers: int = spec(1, low=0, high=100)
     #: In lockstep, also wait for a subscriber on each of these topics (what is recorded).
     start_topics: tuple[str, ...] = spec(())
+    #: Send the mocap as a Vicon UDP Object Stream to this loopback port instead of
+    #: PoseStamped on /quad_sim/mocap/pose; 0: off.
+    mocap_udp_port: int = spec(0, low=0, high=65535)
+    #: The object name in that stream.
+    mocap_udp_body: str = spec('quad')
 
 
 class SimNode(Node):
@@ -102,8 +108,12 @@ class SimNode(Node):
         self.pub_clock = self.create_publisher(Clock, '/clock', RELIABLE)
         self.pub_truth = self.create_publisher(Odometry, '/quad_sim/ground_truth', RELIABLE)
         self.pub_imu = self.create_publisher(Imu, '/quad_sim/imu', qos_profile_sensor_data)
-        self.pub_mocap = self.create_publisher(PoseStamped, '/quad_sim/mocap/pose',
-                                               qos_profile_sensor_data)
+        if self.cfg.mocap_udp_port:
+            self.pub_mocap = ViconEmitter(self.cfg.mocap_udp_port, self.cfg.mocap_udp_body,
+                                          self.period)
+        else:
+            self.pub_mocap = self.create_publisher(PoseStamped, '/quad_sim/mocap/pose',
+                                                   qos_profile_sensor_data)
         self.create_subscription(JointState, '/quad_smc/motor_command', self._on_command,
                                  RELIABLE)
         self.create_subscription(WrenchStamped, '/quad_sim/disturbance', self._on_impulse,

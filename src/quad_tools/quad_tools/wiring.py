@@ -38,6 +38,19 @@ def _start(scenario: Scenario) -> dict[str, Any]:
             'start_yaw_rad': float(ref.yaw[0]), 'start_hovering': True}
 
 
+def _mocap_source(scenario: Scenario) -> dict[str, Any]:
+    """The bridge's input: the simulator's PoseStamped, or its Vicon UDP stream on loopback
+    when the scenario sets ``nodes: {quad_sim: {mocap_udp_port: P}}``, stamped from the frame
+    numbers so that lockstep stays deterministic."""
+    port = ((scenario.nodes or {}).get('quad_sim') or {}).get('mocap_udp_port', 0)
+    if not port:
+        return {}
+    return {'source': 'udp', 'udp.address': '127.0.0.1', 'udp.port': port,
+            'udp.allow': ['127.0.0.1'], 'udp.stamp': 'frame',
+            'udp.frame_period_s': 1.0 / scenario.control_rate_hz,
+            'udp.repeat_is_occlusion': False}  # the simulator's ideal poses may repeat
+
+
 def nodes(scenario: Scenario, scenario_file: Path, bag: Path, lockstep: bool = True
           ) -> list[NodeSpec]:
     """The recorder, the bridge, the controller and the simulator (started in that order)."""
@@ -48,7 +61,7 @@ def nodes(scenario: Scenario, scenario_file: Path, bag: Path, lockstep: bool = T
         NodeSpec('recorder', 'quad_tools', 'recorder_node',
                  {'bag_path': str(bag), 'topics': list(scenario.record)}),
         NodeSpec('quad_mocap_bridge', 'quad_mocap_bridge', 'bridge_node',
-                 {'body': 'quad', **sim_time}),
+                 {'body': 'quad', **sim_time, **_mocap_source(scenario)}),
         NodeSpec('quad_smc', 'quad_smc', 'smc_node',
                  {'scenario': path, 'lockstep': lockstep, 'initial_state': 'mission',
                   'telemetry_every': TELEMETRY_EVERY,
