@@ -410,7 +410,8 @@ def detect(path: str | Path) -> str:
         return 'euroc'
     if text.startswith('Format Version'):
         return 'motive'
-    if text.split(',', 1)[0] in ('Trajectories', 'Segments', 'Devices', 'Model Outputs'):
+    first = text.splitlines()[0] if text else ''
+    if first.split(',', 1)[0] in ('Trajectories', 'Segments', 'Devices', 'Model Outputs'):
         return 'nexus'
     raise _fail(path, 1, 1, f'unknown mocap file format (known: {", ".join(FORMATS)})')
 
