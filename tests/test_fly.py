@@ -1,4 +1,4 @@
-"""The node suite closed loop over real Fast DDS, separate processes, in lockstep.
+"""The node suite closed loop over real Fast DDS, separate processes, in lockstep and real time.
 
 Each test flies a few seconds with ``quad fly`` on its own ROS_DOMAIN_ID (LOCALHOST discovery)
 and compares with the headless runner, reads the bag independently, or breaks something.
@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import threading
@@ -70,6 +71,62 @@ def test_realistic_sensing_over_dds_matches_the_headless_run(tmp_path):
     assert abs(flown['rmse_m'] - headless['rmse_m']) < 1e-3
 
 
+def test_real_time_mode_flies_on_the_wall_clock(tmp_path):
+    path = scenario_file(tmp_path, 'realtime', sensing={'mode': 'realistic', 'seed': 4})
+    out = tmp_path / 'fly'
+    assert cli.main(['fly', str(path), '--out', str(out), '--realtime']) == 0
+    assert cli.main(['sim', str(path), '--out', str(tmp_path / 'sim')]) == 0
+    flown, headless = report(out), report(tmp_path / 'sim')
+    assert flown['flight']['mode'] == 'real time'
+    assert flown['flight']['outcome'] == 'completed'
+    assert 0.8 < flown['flight']['realtime_factor'] < 1.2  # paced, not as fast as possible
+    # The controller answers late or misses samples under load; it still tracks.
+    assert not flown['diverged']
+    assert flown['rmse_m'] < 1.5 * headless['rmse_m'] + 2e-3
+
+
+def test_demo_flies_the_node_suite_into_its_folder(tmp_path, monkeypatch):
+    config = tmp_path / 'config'
+    shutil.copytree(CONFIG, config)
+    demo = yaml.safe_load((config / 'scenarios' / 'demo.yaml').read_text())
+    demo.update(duration_s=3.0, settle_s=1.0)
+    demo['disturbances'][0]['t_s'] = 1.5
+    (config / 'scenarios' / 'demo.yaml').write_text(yaml.safe_dump(demo))
+    monkeypatch.setenv('QUAD_CONFIG_DIR', str(config))
+    out = tmp_path / 'runs' / 'demo'
+    (out / 'stale').mkdir(parents=True)
+    (out / 'report.json').write_text('{}')  # a previous run's
+    assert cli.main(['demo', '--out', str(out)]) == 0
+    result = report(out)
+    assert result['scenario'] == 'demo' and result['flight']['mode'] == 'lockstep'
+    assert result['flight']['outcome'] == 'completed'
+    assert result['disturbances'][0]['peak_error_m'] > 0
+    assert (out / 'bag' / 'metadata.yaml').exists() and (out / 'plots' / 'tracking.png').exists()
+    assert not (out / 'stale').exists()  # replaced on each run
+
+
+def test_replay_reproduces_the_recorded_commands_and_shows_a_change(tmp_path):
+    path = scenario_file(tmp_path, 'flown', sensing={'mode': 'realistic', 'seed': 2})
+    flown = tmp_path / 'fly'
+    assert cli.main(['fly', str(path), '--out', str(flown)]) == 0
+    # The same controller on the recorded pose and IMU, at the recorded timing.
+    same = tmp_path / 'same'
+    assert cli.main(['replay', str(flown / 'bag'), '--out', str(same), '--check']) == 0
+    result = json.loads((same / 'replay.json').read_text())
+    assert result['same'] and result['compared'] == result['steps'] == 1500
+    # A few steps may differ where the recorded controller took a pose a step late.
+    assert result['differing_steps'] <= 0.05 * 1500
+    assert (same / 'plots' / 'replay_voltages.png').exists()
+    # A changed controller (the Table 1 gains) on the same log: the commands differ.
+    changed = scenario_file(tmp_path, 'changed', controller='paper_table1',
+                            sensing={'mode': 'realistic', 'seed': 2})
+    other = tmp_path / 'other'
+    assert cli.main(['replay', str(flown / 'bag'), '--out', str(other), '--scenario',
+                     str(changed), '--rate', '0', '--check']) == 1
+    result = json.loads((other / 'replay.json').read_text())
+    assert not result['same'] and result['differing_steps'] > 1000
+
+
 def test_bag_reads_independently_with_the_recorded_counts(tmp_path):
     out = tmp_path / 'fly'
     assert cli.main(['fly', str(scenario_file(tmp_path, 'bagged')), '--out', str(out)]) == 0
@@ -86,9 +143,14 @@ def test_bag_reads_independently_with_the_recorded_counts(tmp_path):
     assert seen['/quad_smc/motor_command'] == 1500
 
 
-def _kill_controller_after(out: Path, seconds: float) -> threading.Thread:
+def _kill_controller_at(out: Path, progress: str) -> threading.Thread:
+    """Kill the controller once the simulator logs ``progress`` (mid-flight, whatever the
+    machine's speed)."""
     def kill() -> None:
-        time.sleep(seconds)
+        log = out / 'logs' / 'quad_sim.log'
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not (log.exists() and progress in log.read_text()):
+            time.sleep(0.1)
         subprocess.run(['pkill', '-9', '-f', f'{out}/params/quad_smc.yaml'], check=False)
     thread = threading.Thread(target=kill, daemon=True)
     thread.start()
@@ -99,7 +161,7 @@ def test_killing_the_controller_is_detected_and_recorded(tmp_path):
     path = scenario_file(tmp_path, 'killed', duration_s=60.0,
                          nodes={'quad_sim': {'lockstep_timeout_s': 1.0}})
     out = tmp_path / 'fly'
-    killer = _kill_controller_after(out, 8.0)
+    killer = _kill_controller_at(out, 'progress: 10 %')
     assert cli.main(['fly', str(path), '--out', str(out)]) == 0
     killer.join()
     flight = report(out)['flight']

@@ -1,6 +1,7 @@
-# The README's first command: the paper's helix (14) flown by the robust SMC preset on the full
-# rigid-body plant, with the true vehicle 20 % heavier and 10 % stiffer than the controller's
-# model, and one impulse shock (Section 4 style) in x at t = 30 s.
+# The README's first command, flown by the node suite in lockstep: the paper's helix (14) flown by
+# the robust SMC preset on the full rigid-body plant, with the true vehicle 20 % heavier and 10 %
+# stiffer than the controller's model, one impulse shock (Section 4 style) in x at t = 30 s, and
+# the controller on its onboard estimate from the emulated mocap (through the bridge) and IMU.
 airframe: paper_table1
 controller: paper_robust
 plant: rigid_body
@@ -25,4 +26,6 @@ disturbances:
     axis: x
     peak_n: 4.7
     width_s: 0.2
-sensing: ideal
+sensing:
+  mode: realistic
+  seed: 0

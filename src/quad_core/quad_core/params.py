@@ -11,6 +11,7 @@ from __future__ import annotations
 import array
 import dataclasses
 import typing
+from collections.abc import Callable
 from typing import Any, TypeVar
 
 from rcl_interfaces.msg import (
@@ -77,15 +78,19 @@ def _declare_fields(node: Node, cls: type, prefix: str, runtime: set[str]) -> di
     return values
 
 
-def declare(node: Node, cls: type[T]) -> T:
+def declare(node: Node, cls: type[T], on_set: Callable[[T], None] | None = None) -> T:
     """Declare every field of ``cls`` on ``node`` and return the validated config.
 
-    Raises ConfigError naming the parameter when a value is out of its range.
+    Raises ConfigError naming the parameter when a value is out of its range. A run-time set
+    that validation refuses is refused; an accepted one calls ``on_set`` with the new config.
     """
     runtime = set(getattr(cls, 'RUNTIME', ()))
     config = parse(cls, _declare_fields(node, cls, '', runtime),
                    f'node {node.get_name()} parameters')
     node.add_on_set_parameters_callback(lambda ps: _on_set(node, cls, ps))
+    if on_set is not None:
+        node.add_post_set_parameters_callback(
+            lambda _: on_set(parse(cls, _current(node, cls), 'set')))
     return config
 
 
@@ -96,9 +101,8 @@ def _current(node: Node, cls: type, prefix: str = '') -> dict[str, Any]:
         name = prefix + f.name
         if dataclasses.is_dataclass(hints[f.name]):
             out[f.name] = _current(node, hints[f.name], name + '.')
-        else:
-            value = node.get_parameter(name).value
-            out[f.name] = _plain(value)
+        elif (value := node.get_parameter_or(name).value) is not None:
+            out[f.name] = _plain(value)  # an unset one (an empty list) takes the default
     return out
 
 

@@ -4,7 +4,8 @@ Each control period it publishes ``/clock``, the ground truth, its emulated moca
 all stamped with the simulation time, then integrates the plant under the latest motor command.
 In lockstep it advances only once the command computed for the current step has arrived
 (matched by ``header.stamp``); it re-sends an unanswered step, and past ``lockstep_timeout_s``
-it reports the controller lost and exits: it never hangs.
+it reports the controller lost and exits: it never hangs. In real time it steps as the wall
+clock goes, under whatever command came last, and is the other nodes' clock (``/clock``).
 """
 
 from __future__ import annotations
@@ -38,6 +39,9 @@ from quad_sim.vicon_emitter import ViconEmitter
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 #: Exit code when the controller stops answering in lockstep.
 CONTROLLER_LOST = 3
+#: In real time, steps taken at once to catch up with the wall clock; past that the simulator
+#: falls behind real time instead of sprinting (the closing realtime_factor tells).
+MAX_CATCH_UP = 5
 
 
 @dataclass(frozen=True)
@@ -69,6 +73,9 @@ class SimParams:
     start_subscribers: int = spec(1, low=0, high=100)
     #: In lockstep, also wait for a subscriber on each of these topics (what is recorded).
     start_topics: tuple[str, ...] = spec(())
+    #: In lockstep, also wait for this many other subscribers on mocap_echo_topic (the
+    #: controller, a recorder): a best-effort pose sent before they match is lost to them.
+    echo_subscribers: int = spec(1, low=0, high=100)
     #: Send the mocap as a Vicon UDP Object Stream to this loopback port instead of
     #: PoseStamped on /quad_sim/mocap/pose; 0: off.
     mocap_udp_port: int = spec(0, low=0, high=65535)
@@ -81,7 +88,7 @@ class SimNode(Node):
 
     def __init__(self) -> None:
         super().__init__('quad_sim')
-        self.cfg: SimParams = declare(self, SimParams)
+        self.cfg: SimParams = declare(self, SimParams, self._reconfigure)
         self.scenario: SimScenario = load_sections(SimScenario, self.cfg.scenario)
         sc, cfg = self.scenario, self.cfg
         true = sc.true_params.apply(load_airframe(sc.airframe))
@@ -98,6 +105,7 @@ class SimNode(Node):
         self._held_imu: list = []
         self._echo_ns: int | None = None
         self._sent_wall = self._resent_wall = self._first_wall = time.monotonic()
+        self._start_wall: float | None = None
         self._interfaces()
         if cfg.lockstep:
             self.create_timer(0.01, self._watchdog)
@@ -180,17 +188,31 @@ class SimNode(Node):
             raise SystemExit(0)
 
     def _realtime_tick(self) -> None:
-        self._publish_step()
-        self._advance()
+        """Real time: once the suite is ready, the steps the wall clock says are due."""
+        now = time.monotonic()
+        if self._start_wall is None:
+            if not self._ready():
+                return
+            self._start_wall = now
+        due = int((now - self._start_wall) / self.period) + 1 - self.k
+        if due > MAX_CATCH_UP:  # too far behind: give the lost time up rather than sprint
+            self._start_wall += (due - MAX_CATCH_UP) * self.period
+            due = MAX_CATCH_UP
+        for _ in range(due):
+            self._publish_step()
+            self._advance()
 
     def _ready(self) -> bool:
         """The controller publishes commands, and every listed topic has its subscriber (the
-        recorder), so the flight is recorded from its first message."""
+        recorder), so the flight is recorded from its first message and flown from its first
+        step."""
         own = {'/quad_smc/motor_command', '/quad_sim/disturbance', self.cfg.mocap_echo_topic}
         return (self.count_publishers('/quad_smc/motor_command') > 0
                 and self.pub_truth.get_subscription_count() >= self.cfg.start_subscribers
                 and all(self.count_subscribers(t) > int(t in own)
-                        for t in self.cfg.start_topics))
+                        for t in self.cfg.start_topics)
+                and (not self.cfg.mocap_echo_topic or self.count_subscribers(
+                    self.cfg.mocap_echo_topic) > self.cfg.echo_subscribers))
 
     def _watchdog(self) -> None:
         """Lockstep: start once the controller listens; re-send; give up past the timeout."""
@@ -211,6 +233,11 @@ class SimNode(Node):
             self._resent_wall = now
 
     # --- inputs -----------------------------------------------------------------------------
+
+    def _reconfigure(self, cfg: SimParams) -> None:
+        self.cfg = cfg
+        self.get_logger().info(f'parameters set: impulse_width_s {cfg.impulse_width_s:g} s, '
+                               f'lockstep_timeout_s {cfg.lockstep_timeout_s:g} s')
 
     def _on_echo(self, msg: PoseStamped) -> None:
         if self._echo_ns is not None and m.stamp_ns(msg.header.stamp) == self._echo_ns:

@@ -2,13 +2,15 @@
 
 It subscribes to the mocap pose and the IMU (SensorDataQoS), runs the estimator, the flight
 states and the SMC, and publishes motor commands stamped with the state they were computed
-from. In lockstep it computes once per simulator step, on the step's IMU sample (or its ground
-truth); in real time, on a timer at the control rate.
+from. With ``trigger: sample`` it computes once per IMU sample (or ground-truth message), as a
+flight controller runs its loop on the gyro, and as lockstep needs; with ``trigger: timer``, on
+a timer at the control rate on the node's clock.
 """
 
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +18,7 @@ from geometry_msgs.msg import PoseStamped, QuaternionStamped, WrenchStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.subscription import Subscription
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -43,6 +46,11 @@ COMMANDS = ('arm', 'takeoff', 'start_mission', 'hold', 'land', 'disarm', 'kill')
 class SmcParams:
     """The node's parameters; the controller and mission come from the scenario file."""
 
+    #: Safe to change in flight: telemetry, and the limits the failsafes and the takeoff and
+    #: landing use from their next step on.
+    RUNTIME = ('telemetry_every', *(f'flight.{f}' for f in (
+        'takeoff_altitude_m', 'takeoff_duration_s', 'land_speed_m_s', 'landed_altitude_m',
+        'pose_timeout_s', 'land_timeout_s', 'geofence_min_m', 'geofence_max_m')))
     scenario: str = spec()
     #: 'estimator' (pose + IMU) or 'ground_truth' (simulation only: /quad_sim/ground_truth).
     state_source: str = spec('estimator', choices=('estimator', 'ground_truth'))
@@ -51,7 +59,8 @@ class SmcParams:
     initialize_from_truth: bool = spec(False)
     #: Flight state at start: 'mission' flies at once (simulation), 'disarmed' waits for arm.
     initial_state: str = spec('disarmed', choices=('disarmed', 'mission'))
-    lockstep: bool = spec(False)
+    #: 'sample': compute on each IMU sample (or ground truth); 'timer': at the control rate.
+    trigger: str = spec('timer', choices=('sample', 'timer'))
     pose_topic: str = spec('/vrpn_mocap/quad/pose')
     imu_topic: str = spec('/quad_sim/imu')
     path_rate_hz: float = spec(2.0, low=0.1, high=50.0, unit='Hz')
@@ -66,7 +75,7 @@ class SmcNode(Node):
 
     def __init__(self) -> None:
         super().__init__('quad_smc')
-        self.cfg: SmcParams = declare(self, SmcParams)
+        self.cfg: SmcParams = declare(self, SmcParams, self._reconfigure)
         self.scenario = load_sections(SmcScenario, self.cfg.scenario)
         self.onboard = Onboard(self.scenario, self.cfg.flight,
                                self.cfg.state_source == 'estimator',
@@ -90,13 +99,14 @@ class SmcNode(Node):
         if cfg.state_source == 'estimator':
             self._pose_sub = self.create_subscription(PoseStamped, cfg.pose_topic,
                                                       self._on_pose, qos_profile_sensor_data)
-            self.create_subscription(Imu, cfg.imu_topic, self._on_imu, qos_profile_sensor_data)
+            self._imu_sub = self.create_subscription(Imu, cfg.imu_topic, self._on_imu,
+                                                     qos_profile_sensor_data)
         if cfg.state_source == 'ground_truth' or cfg.initialize_from_truth:
             self.create_subscription(Odometry, '/quad_sim/ground_truth', self._on_truth,
                                      RELIABLE)
         for name in COMMANDS:
             self.create_service(Trigger, f'~/{name}', self._service(name))
-        if not cfg.lockstep:
+        if cfg.trigger == 'timer':
             self.create_timer(1.0 / self.scenario.control_rate_hz, self._on_timer)
         self.create_timer(1.0 / cfg.path_rate_hz, self._publish_paths)
         self._flight_state = None
@@ -104,6 +114,12 @@ class SmcNode(Node):
         self._initialized = False
 
     # --- inputs -----------------------------------------------------------------------------
+
+    def _reconfigure(self, cfg: SmcParams) -> None:
+        self.cfg = cfg
+        self.onboard.flight.config = cfg.flight
+        self.get_logger().info(f'parameters set: telemetry_every {cfg.telemetry_every}, '
+                               f'flight {cfg.flight}')
 
     def _drop(self, what: str) -> None:
         self.dropped[what] += 1
@@ -117,24 +133,29 @@ class SmcNode(Node):
         self.onboard.on_pose(stamp, position, quaternion)
 
     def _on_imu(self, msg: Imu) -> None:
+        t = self._take_imu(msg)
+        if t is None or self.cfg.trigger != 'sample':
+            return
+        # Behind (real time on a busy machine): fold the queued samples in and answer the
+        # latest once, instead of computing stale commands one by one. Then apply every pose
+        # already delivered: the simulator sends a step's pose before its IMU sample, and this
+        # keeps that order whichever ready subscription the executor would serve first.
+        for queued in _take_all(self._imu_sub):
+            t = self._take_imu(queued) or t
+        for pose in _take_all(self._pose_sub):
+            self._on_pose(pose)
+        self._control(t)
+
+    def _take_imu(self, msg: Imu) -> float | None:
+        """Feed one IMU sample to the estimator; its time, or None if it was not used."""
         t, gyro, accel = m.from_imu(msg)
         if not m.finite(gyro, accel):
-            return self._drop('imu')
+            self._drop('imu')
+            return None
         if self.cfg.initialize_from_truth and not self._initialized:
-            return  # the simulator re-sends this step once the ground truth has arrived
+            return None  # the simulator re-sends this step once the ground truth has arrived
         self.onboard.on_imu(t, gyro, accel)
-        if self.cfg.lockstep:
-            self._drain_poses()
-            self._control(t)
-
-    def _drain_poses(self) -> None:
-        """Apply every pose already delivered before computing. In lockstep the simulator
-        sends a step's pose before its IMU sample; this keeps that order whichever ready
-        subscription the executor would have served first."""
-        sub = self._pose_sub
-        with sub.handle:
-            while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
-                self._on_pose(taken[0])
+        return t
 
     def _on_truth(self, msg: Odometry) -> None:
         t, state = _truth_state(msg)
@@ -146,7 +167,7 @@ class SmcNode(Node):
                 self._initialized = True
             return
         self.onboard.on_truth(t, state)
-        if self.cfg.lockstep:
+        if self.cfg.trigger == 'sample':
             self._control(t)
 
     def _on_timer(self) -> None:
@@ -215,6 +236,13 @@ class SmcNode(Node):
             if path.poses:
                 path.header = path.poses[-1].header
                 pub.publish(path)
+
+
+def _take_all(sub: Subscription) -> Iterator:
+    """The messages already delivered to ``sub``, taken without the executor."""
+    with sub.handle:
+        while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+            yield taken[0]
 
 
 def _truth_state(msg: Odometry) -> tuple[float, VehicleState]:

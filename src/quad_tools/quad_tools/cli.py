@@ -1,4 +1,5 @@
-"""``./quad sim`` and ``./quad demo``: headless scenario runs with report, timeseries and plots."""
+"""``./quad`` subcommands: ``sim`` (headless), ``fly`` and ``demo`` (the node suite), ``eval``,
+``replay``, ``bag``, ``compare`` and ``campaign``."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from quad_core.config import ConfigError
-from quad_tools import campaign_report, compare, evaluate, plots, report, sampling
+from quad_tools import campaign_report, compare, evaluate, plots, replay, report, sampling
 from quad_tools.bag.cli import main_bag
 from quad_tools.fly import fly
 from quad_tools.runner import prepare_file, simulate
@@ -64,12 +65,14 @@ def run_sim(scenario_arg: str, out: Path, samples: int | None, seed: int) -> dic
     return result
 
 
-def run_fly(scenario_arg: str, out: Path) -> dict:
+def run_fly(scenario_arg: str, out: Path, lockstep: bool = True) -> dict:
     """Fly the node suite on a scenario, record it to ``out/bag`` and evaluate the bag."""
     scenario, path = load_scenario(scenario_arg)
     report.replace_output(out)
-    flight = fly(scenario, path, out, progress_printer(f'{path.stem} (node suite)'))
-    summary = {'outcome': flight.outcome, 'exit_codes': flight.exit_codes,
+    mode = 'lockstep' if lockstep else 'real time'
+    flight = fly(scenario, path, out, progress_printer(f'{path.stem} (node suite, {mode})'),
+                 lockstep)
+    summary = {'outcome': flight.outcome, 'mode': mode, 'exit_codes': flight.exit_codes,
                'wall_s': flight.wall_s, 'realtime_factor': flight.realtime_factor}
     try:
         ev = evaluate.evaluate_bag(out / 'bag', str(path))
@@ -100,8 +103,8 @@ def _headline(result: dict) -> str:
     if 'flight' in result:
         f = result['flight']
         factor = f"{f['realtime_factor']:.2f}x" if f['realtime_factor'] else 'n/a'
-        lines.append(f"node suite: {f['outcome']}, {factor} real time while stepping, "
-                     f"exit codes {f['exit_codes']}")
+        lines.append(f"node suite ({f['mode']}): {f['outcome']}, {factor} real time while "
+                     f"stepping, exit codes {f['exit_codes']}")
     if 'monte_carlo' in result:
         mc = result['monte_carlo']
         lines.append(f"monte carlo: {mc['samples']} samples, {mc['diverged']} diverged, max "
@@ -125,10 +128,15 @@ def _parser() -> argparse.ArgumentParser:
     campaign_report.add_arguments(sub.add_parser(
         'campaign', help='robustness campaign: sweep uncertainty, disturbances and sensing '
                          'for each controller, locally or on a Dask scheduler'))
-    fly_ = sub.add_parser('fly', help='fly the node suite in lockstep, record a bag, evaluate')
+    fly_ = sub.add_parser('fly', help='fly the node suite, record a bag, evaluate')
     fly_.add_argument('scenario', help='a path, or a name in config/scenarios/')
     fly_.add_argument('--out', type=Path, required=True, help='output folder (replaced)')
-    demo = sub.add_parser('demo', help='the README demo: config/scenarios/demo.yaml')
+    fly_.add_argument('--realtime', action='store_true',
+                      help='step on the wall clock instead of in lockstep with the controller')
+    replay.add_arguments(sub.add_parser('replay', help="a recorded flight's pose and IMU into a "
+                                                      'fresh controller; commands compared'))
+    demo = sub.add_parser('demo', help='the README demo: config/scenarios/demo.yaml flown by '
+                                       'the node suite')
     demo.add_argument('--out', type=Path, default=Path('runs/demo'))
     return parser
 
@@ -141,15 +149,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == 'eval':
         return evaluate.main_eval(args)
+    if args.command == 'replay':
+        return replay.main_replay(args, progress_printer('replay'))
     if args.command == 'compare':
         return compare.main_compare(args)
     if args.command == 'campaign':
         return campaign_report.main_campaign(args, progress_printer)
     if args.command == 'demo':
-        args.scenario, args.samples, args.seed = 'demo', None, 0
+        args.scenario = 'demo'
     try:
-        if args.command == 'fly':
-            result = run_fly(args.scenario, args.out)
+        if args.command in ('fly', 'demo'):
+            result = run_fly(args.scenario, args.out, not getattr(args, 'realtime', False))
         else:
             result = run_sim(args.scenario, args.out, args.samples, args.seed)
     except (ConfigError, ValueError) as exc:

@@ -46,7 +46,8 @@ def executable(spec: NodeSpec) -> list[str]:
     return [str(Path(get_package_prefix(spec.package)) / 'lib' / spec.package / spec.executable)]
 
 
-def _start(spec: NodeSpec, out: Path, env: dict[str, str]) -> subprocess.Popen:
+def start_node(spec: NodeSpec, out: Path, env: dict[str, str]) -> subprocess.Popen:
+    """Start one node with its params file ``out/params`` and its log in ``out/logs``."""
     params = out / 'params' / f'{spec.name}.yaml'
     params.write_text(yaml.safe_dump(params_file(spec), sort_keys=False))
     log = open(out / 'logs' / f'{spec.name}.log', 'w')  # noqa: SIM115 (closed with the process)
@@ -55,7 +56,7 @@ def _start(spec: NodeSpec, out: Path, env: dict[str, str]) -> subprocess.Popen:
                             start_new_session=True)
 
 
-def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int | None]:
+def stop_nodes(procs: dict[str, subprocess.Popen]) -> dict[str, int | None]:
     """SIGINT in reverse start order, the recorder last, after the last messages drained."""
     for name, p in reversed(procs.items()):
         if name == 'recorder':
@@ -71,8 +72,8 @@ def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int | None]:
 
 
 def fly(scenario: Scenario, scenario_file: Path, out: Path,
-        progress: Callable[[float], None] | None = None) -> Flight:
-    """Run the suite in lockstep until the simulator exits; the bag is ``out/bag``."""
+        progress: Callable[[float], None] | None = None, lockstep: bool = True) -> Flight:
+    """Run the suite until the simulator exits; the bag is ``out/bag``."""
     for folder in ('params', 'logs'):
         (out / folder).mkdir(parents=True, exist_ok=True)
     env = dict(os.environ)
@@ -81,13 +82,13 @@ def fly(scenario: Scenario, scenario_file: Path, out: Path,
     procs: dict[str, subprocess.Popen] = {}
     start, outcome = time.monotonic(), 'interrupted'
     try:
-        for spec in nodes(scenario, scenario_file, out / 'bag'):
-            procs[spec.name] = _start(spec, out, env)
+        for spec in nodes(scenario, scenario_file, out / 'bag', lockstep):
+            procs[spec.name] = start_node(spec, out, env)
         outcome = _watch(procs, out / 'logs' / 'quad_sim.log', progress)
     except KeyboardInterrupt:
         print('interrupted: stopping the nodes', file=sys.stderr)
     finally:
-        codes = _stop(procs)
+        codes = stop_nodes(procs)
     return Flight(outcome, codes, time.monotonic() - start,
                   _logged_factor(out / 'logs' / 'quad_sim.log'))
 

@@ -133,3 +133,19 @@ def error_overlay(recordings: dict[str, Recording], impulses: list[float], title
             ax.set_title(f'impulse at {start + 0.5:g} s')
     axes[0, 0].legend(fontsize=8)
     _save(fig, path)
+
+
+def replay_voltages(csv_path: Path, path: Path) -> None:
+    """``quad replay``: recorded and replayed motor voltages, and their difference."""
+    data = np.genfromtxt(csv_path, delimiter=',', names=True)
+    t = data['t']
+    fig, axes = _grid(5, 'Recorded and replayed motor commands')
+    for i, ax in enumerate(axes[:4], start=1):
+        ax.plot(t, data[f'recorded_v{i}'], 'k', lw=1.2, label='recorded')
+        ax.plot(t, data[f'replayed_v{i}'], 'C1--', lw=1.0, label='replayed')
+        ax.set_ylabel(f'V{i} (V)')
+    axes[0].legend(loc='upper right')
+    diff = np.column_stack([data[f'replayed_v{i}'] - data[f'recorded_v{i}'] for i in range(1, 5)])
+    axes[4].plot(t, diff, lw=0.8)
+    axes[4].set_ylabel('replayed − recorded (V)')
+    _save(fig, path)

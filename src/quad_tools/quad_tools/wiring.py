@@ -14,6 +14,7 @@ from quad_smc.trajectory import build_trajectory
 from quad_tools.scenario import Scenario
 
 TRUTH = '/quad_sim/ground_truth'
+POSE = '/vrpn_mocap/quad/pose'
 #: The controller's telemetry at 100 Hz of a 500 Hz loop: what a 2-core machine records
 #: alongside a lockstep flight at real time; commands and references go out every step.
 TELEMETRY_EVERY = 5
@@ -53,9 +54,11 @@ def _mocap_source(scenario: Scenario) -> dict[str, Any]:
 
 def nodes(scenario: Scenario, scenario_file: Path, bag: Path, lockstep: bool = True
           ) -> list[NodeSpec]:
-    """The recorder, the bridge, the controller and the simulator (started in that order)."""
+    """The recorder, the bridge, the controller and the simulator (started in that order), in
+    lockstep or in real time."""
     path = str(Path(scenario_file).resolve())
-    sim_time = {'use_sim_time': lockstep}
+    # The simulator is the clock in both modes; in real time it paces itself on the wall clock.
+    sim_time = {'use_sim_time': True}
     ideal = scenario.sensing.mode == 'ideal'
     specs = [
         NodeSpec('recorder', 'quad_tools', 'recorder_node',
@@ -63,15 +66,16 @@ def nodes(scenario: Scenario, scenario_file: Path, bag: Path, lockstep: bool = T
         NodeSpec('quad_mocap_bridge', 'quad_mocap_bridge', 'bridge_node',
                  {'body': 'quad', **sim_time, **_mocap_source(scenario)}),
         NodeSpec('quad_smc', 'quad_smc', 'smc_node',
-                 {'scenario': path, 'lockstep': lockstep, 'initial_state': 'mission',
+                 {'scenario': path, 'trigger': 'sample', 'initial_state': 'mission',
                   'telemetry_every': TELEMETRY_EVERY,
                   'state_source': 'ground_truth' if ideal else 'estimator',
                   'initialize_from_truth': not ideal, **sim_time}),
         NodeSpec('quad_sim', 'quad_sim', 'sim_node',
                  {'scenario': path, 'lockstep': lockstep,
-                  'mocap_echo_topic': '' if ideal else '/vrpn_mocap/quad/pose',
+                  'mocap_echo_topic': '' if ideal else POSE,
                   'start_subscribers': 1 + int(TRUTH in scenario.record),
                   'start_topics': list(scenario.record),
+                  'echo_subscribers': 1 + int(POSE in scenario.record),
                   **_start(scenario)}),
     ]
     overrides = scenario.nodes or {}

@@ -1,0 +1,317 @@
+"""``./quad replay BAG --out DIR``: a recorded flight's pose and IMU into a fresh controller.
+
+For regression-testing controller changes on flight logs. The recorded inputs of ``quad_smc``
+(the mocap pose and the IMU, and the ground truth when the flight used it) are published to a
+fresh ``smc_node`` process, step by step, at the recorded timing (``--rate`` scales it; 0 is as
+fast as the controller answers). A step is every message received up to one trigger sample (an
+IMU sample, or a ground-truth message for a controller on ground truth); the node answers each
+with a motor command stamped like that sample, which the replay waits for (re-sending an
+unanswered step, as the simulator does) before the next. The new commands are then compared with
+the recorded ones, stamp by stamp: ``DIR/replay.json``, ``DIR/replay.csv`` and
+``DIR/plots/replay_voltages.png``.
+
+The bag tells when each message was sent, not when the recorded controller took it: a pose that
+reached it a step after its IMU sample makes a few steps differ (by up to a tenth of a volt, then
+decaying as the next poses come) with an unchanged controller. So the verdict allows a small
+share of differing steps (``--max-differing``); a changed controller differs on most of them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from quad_core import messages as m
+from quad_core.config import ConfigError
+from quad_tools import plots, report
+from quad_tools.bag import NotABagError, read_messages
+from quad_tools.bag.reader import iter_raw
+from quad_tools.fly import start_node, stop_nodes
+from quad_tools.wiring import TRUTH, NodeSpec
+
+MOTOR_TOPIC = '/quad_smc/motor_command'
+#: Seconds before an unanswered step is re-sent, and before the controller counts as lost.
+RESEND_S, LOST_S = 0.2, 5.0
+#: Seconds given to a step's other messages to arrive before its trigger sample is sent.
+DELIVERY_S = 0.002
+#: Default largest per-motor voltage difference that counts as the same command, V.
+TOLERANCE_V = 1e-3
+#: Default largest share of differing steps that still counts as the same controller.
+MAX_DIFFERING = 0.05
+
+
+@dataclass
+class Step:
+    """The messages the controller received up to one trigger sample, in send order."""
+
+    #: When the trigger sample was sent (ns, the publisher's clock): the replay's timing.
+    sent_ns: int
+    messages: list[tuple[str, bytes]]
+    #: The trigger sample's header stamp, which the answering command carries.
+    stamp_ns: int
+
+
+@dataclass
+class Flight:
+    """What a replay needs of a bag: the steps, the recorded commands and the node's params."""
+
+    steps: list[Step]
+    recorded: dict[int, np.ndarray]
+    params: dict[str, Any]
+    inputs: dict[str, str] = field(default_factory=dict)
+
+
+def node_params(bag: Path, scenario: str | None) -> dict[str, Any]:
+    """The recorded controller's parameters (``params/quad_smc.yaml`` beside a ``quad fly``
+    bag), with ``--scenario`` replacing its scenario; a bag from elsewhere needs ``--scenario``."""
+    beside = bag.resolve().parent / 'params' / 'quad_smc.yaml'
+    params: dict[str, Any] = {}
+    if beside.exists():
+        params = yaml.safe_load(beside.read_text())['quad_smc']['ros__parameters']
+    if scenario:
+        params['scenario'] = str(Path(scenario).resolve()) if Path(scenario).exists() \
+            else scenario
+    if 'scenario' not in params:
+        raise ConfigError(f'{bag}: no params/quad_smc.yaml beside the bag; give --scenario')
+    return params
+
+
+def input_topics(params: dict[str, Any]) -> dict[str, str]:
+    """Topic → role ('pose', 'imu', 'truth') of what the controller subscribes to."""
+    if params.get('state_source', 'estimator') == 'ground_truth':
+        return {TRUTH: 'truth'}
+    topics = {params.get('pose_topic', '/vrpn_mocap/quad/pose'): 'pose',
+              params.get('imu_topic', '/quad_sim/imu'): 'imu'}
+    if params.get('initialize_from_truth'):
+        topics[TRUTH] = 'truth'
+    return topics
+
+
+def load_flight(bag: Path, params: dict[str, Any]) -> Flight:
+    """The replay steps and the recorded commands (by stamp) of a bag."""
+    inputs = input_topics(params)
+    trigger = 'truth' if 'imu' not in inputs.values() else 'imu'
+    # In send order (the publishers' clock): the order the controller got them in. The
+    # recorder's receive order can swap a relayed pose and the next IMU sample.
+    raw = sorted(((msg.publish_time, msg.log_time, channel.topic, msg.data)
+                  for channel, _, msg in iter_raw(bag, inputs)), key=lambda item: item[:2])
+    stamps = {(b.topic, b.log_time_ns): m.stamp_ns(b.message.header.stamp) for b in
+              read_messages(bag, [t for t, role in inputs.items() if role == trigger])}
+    steps, pending = [], []
+    for sent_ns, log_ns, topic, data in raw:
+        pending.append((topic, bytes(data)))
+        if inputs[topic] == trigger:
+            steps.append(Step(sent_ns, pending, stamps[(topic, log_ns)]))
+            pending = []
+    recorded = {m.stamp_ns(b.message.header.stamp): np.asarray(b.message.effort, dtype=float)
+                for b in read_messages(bag, [MOTOR_TOPIC])}
+    if not steps:
+        raise NotABagError(f'{bag}: no {trigger} messages on {", ".join(inputs)} to replay')
+    return Flight(steps, recorded, params, inputs)
+
+
+def compare(steps: list[Step], recorded: dict[int, np.ndarray],
+            replayed: dict[int, np.ndarray], tolerance_v: float = TOLERANCE_V,
+            max_differing: float = MAX_DIFFERING) -> dict[str, Any]:
+    """Recorded against replayed commands at the stamps both have."""
+    common = [s.stamp_ns for s in steps if s.stamp_ns in recorded and s.stamp_ns in replayed]
+    result: dict[str, Any] = {
+        'steps': len(steps), 'answered': sum(s.stamp_ns in replayed for s in steps),
+        'recorded': len(recorded), 'compared': len(common), 'tolerance_v': tolerance_v,
+        'max_differing': max_differing}
+    if not common:
+        return {**result, 'same': False}
+    diff = np.abs(np.array([replayed[k] - recorded[k] for k in common]))
+    worst = diff.max(axis=1)
+    over = np.flatnonzero(worst > tolerance_v)
+    return {**result, 'max_abs_diff_v': float(worst.max()),
+            'rms_diff_v': np.sqrt((diff ** 2).mean(axis=0)).tolist(),
+            'differing_steps': len(over),
+            'first_difference_t': common[over[0]] * 1e-9 if len(over) else None,
+            'same': len(over) <= max_differing * len(steps) and len(common) == len(steps)}
+
+
+# --- the replaying node ----------------------------------------------------------------------
+
+class Replayer:
+    """An rclpy node that publishes the steps and collects the controller's answers."""
+
+    def __init__(self, inputs: dict[str, str]) -> None:
+        import rclpy
+        from geometry_msgs.msg import PoseStamped
+        from nav_msgs.msg import Odometry
+        from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import Imu, JointState
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node('quad_replay', context=self.context)
+        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        kinds = {'pose': (PoseStamped, qos_profile_sensor_data),
+                 'imu': (Imu, qos_profile_sensor_data), 'truth': (Odometry, reliable)}
+        self.pubs = {topic: self.node.create_publisher(kinds[role][0], topic, kinds[role][1])
+                     for topic, role in inputs.items()}
+        self.clock = self.node.create_publisher(Clock, '/clock', reliable)
+        self._clock_msg = Clock
+        self.answers: dict[int, np.ndarray] = {}
+        self.node.create_subscription(JointState, MOTOR_TOPIC, self._on_command, reliable)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def _on_command(self, msg: Any) -> None:
+        self.answers[m.stamp_ns(msg.header.stamp)] = np.asarray(msg.effort, dtype=float)
+
+    def ready(self) -> bool:
+        """The controller subscribes to every input and publishes commands."""
+        return (self.node.count_publishers(MOTOR_TOPIC) > 0
+                and all(p.get_subscription_count() > 0 for p in self.pubs.values()))
+
+    def spin_until(self, done, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while not done() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.002)
+        return done()
+
+    def send(self, step: Step) -> None:
+        """The step's messages, the trigger sample last and a moment after the others: the
+        controller applies what is already delivered when the trigger comes, so it must be."""
+        self.clock.publish(self._clock_msg(clock=m.to_time(step.stamp_ns * 1e-9)))
+        *before, (topic, data) = step.messages
+        for other, other_data in before:
+            self.pubs[other].publish(other_data)
+        if before:
+            time.sleep(DELIVERY_S)
+        self.pubs[topic].publish(data)
+
+    def play(self, step: Step) -> bool:
+        """Send one step until it is answered; False when the controller stays silent."""
+        deadline = time.monotonic() + LOST_S
+        while time.monotonic() < deadline:
+            self.send(step)
+            if self.spin_until(lambda: step.stamp_ns in self.answers, RESEND_S):
+                return True
+        return False
+
+    def close(self) -> None:
+        import rclpy
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def replay(flight: Flight, out: Path, rate: float, progress=None) -> dict[int, np.ndarray]:
+    """Run a fresh smc_node on the flight's inputs; its commands by stamp."""
+    for folder in ('params', 'logs'):
+        (out / folder).mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 200 + 1))
+    # The replaying node lives in this process: it must join the same domain as the node.
+    os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
+    params = {**flight.params, 'trigger': 'sample', 'use_sim_time': True}
+    replayer = Replayer(flight.inputs)
+    procs = {'quad_smc': start_node(NodeSpec('quad_smc', 'quad_smc', 'smc_node', params),
+                                    out, env)}
+    try:
+        if not replayer.spin_until(replayer.ready, 60.0):
+            raise ConfigError(f'quad_smc did not come up: see {out}/logs/quad_smc.log')
+        _play_all(replayer, flight.steps, rate, progress)
+    finally:
+        stop_nodes(procs)
+        replayer.close()
+    return replayer.answers
+
+
+def _play_all(replayer: Replayer, steps: list[Step], rate: float, progress) -> None:
+    start_wall, first = time.monotonic(), steps[0].sent_ns
+    for k, step in enumerate(steps):
+        if rate > 0:
+            lag = start_wall + (step.sent_ns - first) * 1e-9 / rate - time.monotonic()
+            if lag > 0:
+                replayer.spin_until(lambda: False, lag)
+        if not replayer.play(step):
+            print(f'replay: the controller did not answer t = {step.stamp_ns * 1e-9:.3f} s '
+                  f'within {LOST_S:g} s; stopping', file=sys.stderr)
+            return
+        if progress is not None:
+            progress(k / len(steps))
+
+
+# --- output and command line -----------------------------------------------------------------
+
+def write_csv(steps: list[Step], recorded: dict[int, np.ndarray],
+              replayed: dict[int, np.ndarray], path: Path) -> None:
+    nan = np.full(4, np.nan)
+    with path.open('w', newline='') as f:
+        out = csv.writer(f)
+        out.writerow(['t', *(f'recorded_v{i}' for i in range(1, 5)),
+                      *(f'replayed_v{i}' for i in range(1, 5))])
+        for s in steps:
+            out.writerow([f'{s.stamp_ns * 1e-9:.9f}',
+                          *(f'{v:.9g}' for v in recorded.get(s.stamp_ns, nan)),
+                          *(f'{v:.9g}' for v in replayed.get(s.stamp_ns, nan))])
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The ``quad replay`` arguments."""
+    parser.add_argument('bag', type=Path, help='rosbag2 bag folder of a flight')
+    parser.add_argument('--out', type=Path, required=True, help='output folder (replaced)')
+    parser.add_argument('--scenario', help='the controller to replay (default: the one '
+                                           'recorded, from params/quad_smc.yaml beside the bag)')
+    parser.add_argument('--rate', type=float, default=1.0,
+                        help='timing factor on the recorded timing; 0: as fast as answered')
+    parser.add_argument('--tolerance', type=float, default=TOLERANCE_V,
+                        help='largest voltage difference that counts as the same command, V')
+    parser.add_argument('--max-differing', type=float, default=MAX_DIFFERING,
+                        help='share of steps that may differ and still count as the same')
+    parser.add_argument('--check', action='store_true',
+                        help='exit 1 when the commands are not the same (see above)')
+
+
+def main_replay(args: argparse.Namespace, progress=None) -> int:
+    """Run ``quad replay``; 0 (1 with --check and a difference), 2 on bad input."""
+    try:
+        if args.rate < 0:
+            raise ConfigError(f'--rate: must be >= 0, got {args.rate:g}')
+        flight = load_flight(args.bag, node_params(args.bag, args.scenario))
+        report.replace_output(args.out, 'replay.json')
+    except (ConfigError, NotABagError, FileNotFoundError) as exc:
+        print(f'quad replay: error: {exc}', file=sys.stderr)
+        return 2
+    result = {'bag': str(args.bag), 'scenario': flight.params['scenario']}
+    try:
+        replayed = replay(flight, args.out, args.rate, progress)
+    except ConfigError as exc:
+        report.write_report({**result, 'error': str(exc)}, args.out / 'replay.json')
+        print(f'quad replay: error: {exc}', file=sys.stderr)
+        return 2
+    result.update(compare(flight.steps, flight.recorded, replayed, args.tolerance,
+                          args.max_differing))
+    report.write_report(result, args.out / 'replay.json')
+    write_csv(flight.steps, flight.recorded, replayed, args.out / 'replay.csv')
+    (args.out / 'plots').mkdir(exist_ok=True)
+    plots.replay_voltages(args.out / 'replay.csv', args.out / 'plots' / 'replay_voltages.png')
+    print(_headline(result))
+    print(f'wrote {args.out}/replay.json, replay.csv and plots/replay_voltages.png')
+    return 1 if args.check and not result['same'] else 0
+
+
+def _headline(r: dict[str, Any]) -> str:
+    if not r['compared']:
+        return f"replayed {r['answered']}/{r['steps']} steps; no command to compare"
+    verdict = 'same commands' if r['same'] else 'commands differ'
+    first = r['first_difference_t']
+    return (f"replayed {r['answered']}/{r['steps']} steps, compared {r['compared']}: {verdict}"
+            f" ({r['differing_steps']} steps beyond {r['tolerance_v']:g} V"
+            + (f', the first at t = {first:.3f} s' if first is not None else '')
+            + f", max |dV| {r['max_abs_diff_v']:.3g} V)")
+
