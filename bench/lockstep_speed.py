@@ -1,0 +1,117 @@
+"""Lockstep with full recording: the paper's 60 s helix at 500 Hz, beside a bare ping-pong.
+
+a. A bare rclpy ping-pong between two processes over Fast DDS (LOCALHOST): the ping sends an
+   ``Odometry`` and waits for the pong's ``JointState`` before the next, as the simulator waits
+   for the controller's command. Its rate, as a real-time factor of a 500 Hz loop, is the
+   ceiling of any rclpy lockstep loop on this machine.
+b. ``./quad fly`` of ``config/scenarios/paper_helix.yaml`` (``paper`` plant, 500 Hz control,
+   ideal sensing): four processes, every topic of the scenario recorded to the bag. The factor
+   is the simulator's own (simulated seconds over wall seconds while stepping).
+
+Both in the same invocation; only their ratio is comparable across machines (the host may be
+busy). The target is (b) >= 1x real time.
+
+Run from the repository root::
+
+    ./quad bench lockstep_speed [--scenario paper_helix] [--pings 10000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import rclpy
+from nav_msgs.msg import Odometry
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from quad_core import messages as m
+from quad_tools.fly import fly
+from quad_tools.scenario import load_scenario
+
+RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+PERIOD_S = 1 / 500
+ZERO, IDENTITY = [0.0] * 3, [1.0, 0.0, 0.0, 0.0]
+
+
+def pong_main() -> None:
+    rclpy.init()
+    node = rclpy.create_node('bare_pong')
+    pub = node.create_publisher(JointState, '/pong', RELIABLE)
+
+    def answer(msg: Odometry) -> None:
+        reply = JointState(effort=[0.0] * 4)
+        reply.header.stamp = msg.header.stamp
+        pub.publish(reply)
+
+    node.create_subscription(Odometry, '/ping', answer, RELIABLE)
+    try:
+        rclpy.spin(node)
+    except KeyboardInterrupt:
+        pass
+
+
+def ping_pong(count: int, env: dict[str, str]) -> float:
+    """Round trips per second between this process and a pong process."""
+    pong = subprocess.Popen([sys.executable, __file__, '--pong'], env=env)
+    rclpy.init()
+    node = rclpy.create_node('bare_ping')
+    pub = node.create_publisher(Odometry, '/ping', RELIABLE)
+    got: list[int] = []
+    node.create_subscription(JointState, '/pong',
+                             lambda msg: got.append(m.stamp_ns(msg.header.stamp)), RELIABLE)
+    executor = rclpy.executors.SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while pub.get_subscription_count() == 0 or node.count_publishers('/pong') == 0:
+            executor.spin_once(timeout_sec=0.05)
+        start = time.perf_counter()
+        for k in range(count):
+            msg = m.odometry_msg(k * PERIOD_S, ZERO, IDENTITY, ZERO, ZERO)
+            pub.publish(msg)
+            want = m.stamp_ns(msg.header.stamp)
+            while not got or got[-1] != want:
+                executor.spin_once(timeout_sec=1.0)
+        return count / (time.perf_counter() - start)
+    finally:
+        pong.terminate()
+        pong.wait(10)
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--scenario', default='paper_helix')
+    parser.add_argument('--pings', type=int, default=10000)
+    parser.add_argument('--pong', action='store_true', help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.pong:
+        return pong_main()
+    os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 100))
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    rate = ping_pong(args.pings, dict(os.environ))
+    print(f'bare rclpy ping-pong: {rate:.0f} round trips/s = {rate * PERIOD_S:.2f}x real time '
+          f'for a 500 Hz lockstep loop', flush=True)
+    scenario, path = load_scenario(args.scenario)
+    with tempfile.TemporaryDirectory() as tmp:
+        print(f'flying {path.stem} ({scenario.duration_s:g} s, {len(scenario.record)} topics '
+              f'recorded) ...', file=sys.stderr, flush=True)
+        flight = fly(scenario, path, Path(tmp))
+    if flight.outcome != 'completed' or flight.realtime_factor is None:
+        sys.exit(f'the flight did not complete: {flight.outcome} {flight.exit_codes}')
+    factor = flight.realtime_factor
+    print(f'./quad fly {path.stem}, full recording: {factor:.2f}x real time '
+          f'({flight.wall_s:.1f} s wall in all); {factor / (rate * PERIOD_S):.2f} of the '
+          f'ping-pong ceiling')
+
+
+if __name__ == '__main__':
+    main()

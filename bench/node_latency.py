@@ -1,0 +1,193 @@
+"""Controller node at 1 kHz: sensor-to-command latency and missed cycles, beside a bare echo.
+
+A driver (this process) streams an IMU sample every 1 ms on the wall clock, and a mocap pose
+every 10 ms, over Fast DDS (SensorDataQoS, LOCALHOST discovery), to
+
+a. a bare rclpy echo node (the floor: it answers each IMU sample with a JointState carrying its
+   stamp and does nothing else), then
+b. ``smc_node`` as flown (``trigger: sample``: the estimator and the SMC on every IMU sample, the
+   scenario's control rate 1 kHz, telemetry at 100 Hz).
+
+For each it reports the latency from sending a sample to receiving the command stamped with it
+(p50, p99, max; arrival as the middleware stamps it), the cycles missed (no command before the
+next sample was sent) and the samples never answered (``smc_node`` folds samples that queued up
+while it was busy into one command, for the latest). Both run in the same invocation, one
+after the other; only their ratio is comparable across machines (the host may be busy).
+
+Run from the repository root::
+
+    ./quad bench node_latency [--seconds 60]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+import yaml
+from geometry_msgs.msg import PoseStamped
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import Imu, JointState
+
+from quad_core import messages as m
+from quad_tools.fly import executable
+from quad_tools.wiring import NodeSpec, params_file
+
+PERIOD_S = 1e-3
+POSE_EVERY = 10
+RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+SCENARIO = {
+    'airframe': 'paper_table1', 'controller': 'paper_robust', 'duration_s': 3600.0,
+    'control_rate_hz': 1000.0, 'plant_step_s': 0.001,
+    'trajectory': {'type': 'hover', 'position': [0.0, 0.0, 1.0]},
+    'sensing': {'mode': 'realistic', 'imu': {'rate_hz': 1000.0}},
+}
+
+
+def echo_main() -> None:
+    """The bare echo node: each IMU sample answered at once with its stamp."""
+    rclpy.init()
+    node = rclpy.create_node('bare_echo')
+    pub = node.create_publisher(JointState, '/quad_smc/motor_command', RELIABLE)
+
+    def answer(msg: Imu) -> None:
+        reply = JointState(name=['rotor_1', 'rotor_2', 'rotor_3', 'rotor_4'],
+                           effort=[0.0] * 4, velocity=[0.0] * 4)
+        reply.header.stamp = msg.header.stamp
+        pub.publish(reply)
+
+    node.create_subscription(Imu, '/quad_sim/imu', answer, qos_profile_sensor_data)
+    try:
+        rclpy.spin(node)
+    except KeyboardInterrupt:
+        pass
+
+
+class Driver:
+    """Streams pose and IMU on the wall clock; times the answers."""
+
+    def __init__(self) -> None:
+        self.node = rclpy.create_node('latency_driver')
+        self.pub_imu = self.node.create_publisher(Imu, '/quad_sim/imu', qos_profile_sensor_data)
+        self.pub_pose = self.node.create_publisher(PoseStamped, '/vrpn_mocap/quad/pose',
+                                                   qos_profile_sensor_data)
+        self.answered: dict[int, float] = {}
+        self.node.create_subscription(JointState, '/quad_smc/motor_command', self._on_command,
+                                      RELIABLE)
+        self.executor = rclpy.executors.SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+
+    def _on_command(self, msg: JointState, info: dict) -> None:
+        # The middleware's arrival time, not when this busy loop got round to it.
+        self.answered.setdefault(m.stamp_ns(msg.header.stamp),
+                                 info['received_timestamp'] * 1e-9)
+
+    def wait_for_peer(self) -> None:
+        deadline = time.monotonic() + 60
+        while (self.pub_imu.get_subscription_count() == 0
+               or self.node.count_publishers('/quad_smc/motor_command') == 0):
+            self.executor.spin_once(timeout_sec=0.05)
+            if time.monotonic() > deadline:
+                sys.exit('the node under test did not come up')
+
+    def run(self, seconds: float) -> dict[str, float]:
+        steps = int(seconds / PERIOD_S)
+        sent = np.zeros(steps)
+        self.answered.clear()
+        start = time.perf_counter()
+        for k in range(steps):
+            deadline = start + k * PERIOD_S
+            while (now := time.perf_counter()) < deadline:
+                self.executor.spin_once(timeout_sec=max(0.0, deadline - now))
+            t = k * PERIOD_S
+            if k % POSE_EVERY == 0:
+                self.pub_pose.publish(m.pose_msg(t, np.array([0.0, 0.0, 1.0]),
+                                                 np.array([1.0, 0.0, 0.0, 0.0])))
+            sent[k] = time.time()  # the clock of the arrival times
+            self.pub_imu.publish(m.imu_msg(t, np.zeros(3), np.array([0.0, 0.0, 9.81])))
+        end = time.perf_counter() + 0.5
+        while time.perf_counter() < end:
+            self.executor.spin_once(timeout_sec=0.01)
+        return summarize(sent, self.answered)
+
+
+def summarize(sent: np.ndarray, answered: dict[int, float]) -> dict[str, float]:
+    stamps = np.round(np.arange(len(sent)) * PERIOD_S * 1e9).astype(np.int64)
+    got = np.array([answered.get(int(s), np.nan) for s in stamps])
+    latency = got - sent
+    ok = np.isfinite(latency)
+    next_sent = np.append(sent[1:], np.inf)
+    return {'samples': len(sent), 'p50_us': float(np.percentile(latency[ok], 50) * 1e6),
+            'p99_us': float(np.percentile(latency[ok], 99) * 1e6),
+            'max_us': float(latency[ok].max() * 1e6),
+            'missed': int(np.sum(~ok | (got > next_sent))), 'lost': int(np.sum(~ok))}
+
+
+def measure(driver: Driver, command: list[str], env: dict[str, str], seconds: float,
+            log: Path) -> dict[str, float]:
+    with log.open('w') as out:
+        proc = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, env=env)
+    try:
+        driver.wait_for_peer()
+        driver.run(1.0)  # warm-up: discovery settled, kernels loaded
+        return driver.run(seconds)
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        # Let the graph forget it before the next node comes up.
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            driver.executor.spin_once(timeout_sec=0.05)
+
+
+def smc_command(folder: Path) -> list[str]:
+    scenario = folder / 'latency.yaml'
+    scenario.write_text(yaml.safe_dump(SCENARIO))
+    spec = NodeSpec('quad_smc', 'quad_smc', 'smc_node', {
+        'scenario': str(scenario), 'trigger': 'sample', 'initial_state': 'mission',
+        'state_source': 'estimator', 'telemetry_every': 10})
+    params = folder / 'quad_smc.yaml'
+    params.write_text(yaml.safe_dump(params_file(spec)))
+    return [*executable(spec), '--ros-args', '--params-file', str(params)]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--seconds', type=float, default=60.0)
+    parser.add_argument('--echo', action='store_true', help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.echo:
+        return echo_main()
+    os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 100))
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env = dict(os.environ)
+    rclpy.init()
+    driver = Driver()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        print(f'1 kHz IMU (+100 Hz pose) for {args.seconds:g} s each ...', file=sys.stderr)
+        results = {
+            'bare rclpy echo': measure(driver, [sys.executable, __file__, '--echo'], env,
+                                       args.seconds, folder / 'echo.log'),
+            'smc_node': measure(driver, smc_command(folder), env, args.seconds,
+                                folder / 'smc.log'),
+        }
+    print(f"{'node':<18}{'samples':>9}{'p50 µs':>9}{'p99 µs':>9}{'max µs':>10}"
+          f"{'missed':>8}{'lost':>7}")
+    for name, r in results.items():
+        print(f"{name:<18}{r['samples']:>9}{r['p50_us']:>9.0f}{r['p99_us']:>9.0f}"
+              f"{r['max_us']:>10.0f}{r['missed']:>8}{r['lost']:>7}")
+    floor, smc = results['bare rclpy echo'], results['smc_node']
+    print(f"smc_node / bare echo: p50 {smc['p50_us'] / floor['p50_us']:.2f}x, "
+          f"p99 {smc['p99_us'] / floor['p99_us']:.2f}x")
+
+
+if __name__ == '__main__':
+    main()
