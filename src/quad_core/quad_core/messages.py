@@ -38,10 +38,16 @@ def pose_msg(t: float, position: np.ndarray, quaternion: np.ndarray,
     """PoseStamped from a position (3,) and a quaternion (w, x, y, z)."""
     msg = PoseStamped()
     msg.header.stamp, msg.header.frame_id = to_time(t), frame
-    p, q = msg.pose.position, msg.pose.orientation
-    p.x, p.y, p.z = (float(v) for v in position)
-    q.w, q.x, q.y, q.z = (float(v) for v in quaternion)
+    _set_pose(msg.pose, position, quaternion)
     return msg
+
+
+def _set_pose(pose, position: np.ndarray, quaternion: np.ndarray) -> None:
+    # tolist() gives Python floats in one call: the setters type-check every field, and the
+    # simulator and the controller build several messages per 2 ms step.
+    p, q = pose.position, pose.orientation
+    p.x, p.y, p.z = np.asarray(position, dtype=float).tolist()
+    q.w, q.x, q.y, q.z = np.asarray(quaternion, dtype=float).tolist()
 
 
 def from_pose(msg: PoseStamped) -> tuple[float, np.ndarray, np.ndarray]:
@@ -57,8 +63,8 @@ def imu_msg(t: float, gyro: np.ndarray, accel: np.ndarray) -> Imu:
     msg.header.stamp, msg.header.frame_id = to_time(t), BODY
     msg.orientation_covariance[0] = -1.0
     w, a = msg.angular_velocity, msg.linear_acceleration
-    w.x, w.y, w.z = (float(v) for v in gyro)
-    a.x, a.y, a.z = (float(v) for v in accel)
+    w.x, w.y, w.z = np.asarray(gyro, dtype=float).tolist()
+    a.x, a.y, a.z = np.asarray(accel, dtype=float).tolist()
     return msg
 
 
@@ -73,11 +79,10 @@ def odometry_msg(t: float, position: np.ndarray, quaternion: np.ndarray, velocit
     """Ground truth: pose and world-frame velocity in ``world``, body rates in ``base_link``."""
     msg = Odometry()
     msg.header.stamp, msg.header.frame_id, msg.child_frame_id = to_time(t), WORLD, BODY
-    pose = pose_msg(t, position, quaternion).pose
-    msg.pose.pose = pose
+    _set_pose(msg.pose.pose, position, quaternion)
     v, w = msg.twist.twist.linear, msg.twist.twist.angular
-    v.x, v.y, v.z = (float(c) for c in velocity)
-    w.x, w.y, w.z = (float(c) for c in body_rate)
+    v.x, v.y, v.z = np.asarray(velocity, dtype=float).tolist()
+    w.x, w.y, w.z = np.asarray(body_rate, dtype=float).tolist()
     return msg
 
 
@@ -97,8 +102,8 @@ def motor_msg(t: float, voltage: np.ndarray, rotor_speed: np.ndarray) -> JointSt
     msg = JointState()
     msg.header.stamp = to_time(t)
     msg.name = list(ROTORS)
-    msg.effort = [float(v) for v in voltage]
-    msg.velocity = [float(v) for v in rotor_speed]
+    msg.effort = np.asarray(voltage, dtype=float).tolist()
+    msg.velocity = np.asarray(rotor_speed, dtype=float).tolist()
     return msg
 
 
