@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 #: Metres per unit of length, by the spellings the exporters write.
 LENGTH_UNITS = {'mm': 1e-3, 'millimeters': 1e-3, 'cm': 1e-2, 'centimeters': 1e-2,
@@ -50,30 +51,54 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.concatenate([w, v], axis=-1)
 
 
-def _axis_quat(angle: np.ndarray, axis: int) -> np.ndarray:
-    q = np.zeros(np.shape(angle) + (4,))
-    q[..., 0] = np.cos(np.asarray(angle) / 2)
-    q[..., 1 + axis] = np.sin(np.asarray(angle) / 2)
-    return q
+@njit(cache=True)
+def quat_xyz(rx: float, ry: float, rz: float) -> tuple:
+    """Quaternion (w, x, y, z) of Vicon's Euler XYZ angles (rad): qx ⊗ qy ⊗ qz written out.
+
+    A scalar numba kernel: a datagram's pose costs microseconds, not numpy's per-call overhead.
+    """
+    cx, sx = math.cos(rx / 2), math.sin(rx / 2)
+    cy, sy = math.cos(ry / 2), math.sin(ry / 2)
+    cz, sz = math.cos(rz / 2), math.sin(rz / 2)
+    return (cx * cy * cz - sx * sy * sz, sx * cy * cz + cx * sy * sz,
+            cx * sy * cz - sx * cy * sz, cx * cy * sz + sx * sy * cz)
+
+
+@njit(cache=True)
+def euler_xyz(w: float, x: float, y: float, z: float) -> tuple:
+    """Euler XYZ angles (rx, ry, rz), rad, ry in [−π/2, π/2], of a unit quaternion."""
+    r02 = 2 * (x * z + w * y)
+    return (math.atan2(-2 * (y * z - w * x), 1 - 2 * (x * x + y * y)),
+            math.asin(max(-1.0, min(1.0, r02))),
+            math.atan2(-2 * (x * y - w * z), 1 - 2 * (y * y + z * z)))
+
+
+@njit(cache=True)
+def _quat_rows(angles: np.ndarray, out: np.ndarray) -> None:
+    for i in range(angles.shape[0]):
+        out[i] = quat_xyz(angles[i, 0], angles[i, 1], angles[i, 2])
+
+
+@njit(cache=True)
+def _euler_rows(q: np.ndarray, out: np.ndarray) -> None:
+    for i in range(q.shape[0]):
+        out[i] = euler_xyz(q[i, 0], q[i, 1], q[i, 2], q[i, 3])
 
 
 def quat_from_euler_xyz(angles: np.ndarray) -> np.ndarray:
-    """(…, 4) quaternion of Vicon's (…, 3) Euler XYZ angles (rad): R = Rx·Ry·Rz."""
+    """(…, 4) quaternions of Vicon's (…, 3) Euler XYZ angles (rad): R = Rx·Ry·Rz."""
     angles = np.asarray(angles, dtype=float)
-    q = quat_multiply(_axis_quat(angles[..., 0], 0), _axis_quat(angles[..., 1], 1))
-    return quat_multiply(q, _axis_quat(angles[..., 2], 2))
+    out = np.empty(angles.shape[:-1] + (4,))
+    _quat_rows(angles.reshape(-1, 3), out.reshape(-1, 4))
+    return out
 
 
 def euler_xyz_from_quat(q: np.ndarray) -> np.ndarray:
     """(…, 3) Euler XYZ angles (rad, ry in [−π/2, π/2]) of (…, 4) unit quaternions."""
-    w, x, y, z = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
-    r02 = 2 * (x * z + w * y)
-    r12 = 2 * (y * z - w * x)
-    r22 = 1 - 2 * (x * x + y * y)
-    r01 = 2 * (x * y - w * z)
-    r00 = 1 - 2 * (y * y + z * z)
-    return np.stack([np.arctan2(-r12, r22), np.arcsin(np.clip(r02, -1.0, 1.0)),
-                     np.arctan2(-r01, r00)], axis=-1)
+    q = np.asarray(q, dtype=float)
+    out = np.empty(q.shape[:-1] + (3,))
+    _euler_rows(q.reshape(-1, 4), out.reshape(-1, 3))
+    return out
 
 
 def quat_from_rotation_vector(v: np.ndarray) -> np.ndarray:

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from quad_core.mocap_frames import euler_xyz_from_quat, length_scale, quat_from_euler_xyz
+from quad_core.mocap_frames import euler_xyz, length_scale, quat_xyz
 
 #: Vicon Tracker's default UDP port.
 DEFAULT_PORT = 51001
@@ -170,12 +170,11 @@ class StreamCounters:
 
 def pose_of(obj: ViconObject) -> tuple[np.ndarray, np.ndarray]:
     """(position (3,) m, quaternion (4,) w, x, y, z) of an object, in Vicon's Z-up world."""
-    return (np.asarray(obj.translation_mm, dtype=float) * length_scale('mm'),
-            quat_from_euler_xyz(obj.rotation_rad))
+    return (np.array(obj.translation_mm) * length_scale('mm'),
+            np.array(quat_xyz(*obj.rotation_rad)))
 
 
 def object_of(name: str, position: np.ndarray, quaternion: np.ndarray) -> ViconObject:
     """The object Tracker would send for a pose in metres and a unit quaternion (w, x, y, z)."""
-    mm = np.asarray(position, dtype=float) / length_scale('mm')
-    rotation = euler_xyz_from_quat(quaternion)
-    return ViconObject(name, tuple(float(v) for v in mm), tuple(float(v) for v in rotation))
+    mm = tuple(float(v) / length_scale('mm') for v in position)
+    return ViconObject(name, mm, euler_xyz(*(float(v) for v in quaternion)))

@@ -2,14 +2,15 @@
 :mod:`~quad_mocap_bridge.vicon_receiver` and :mod:`~quad_mocap_bridge.replay`.
 
 Each hands poses to the node's ``on_sample(body, stamp_ns, position, quaternion,
-received_ns)`` and lost samples to ``on_occluded(body)``, always from the executor's thread:
-the UDP socket is read by a thread of its own that only queues datagrams and wakes the executor
-through a guard condition, so conditioning and publishing stay single-threaded.
+received_ns)`` and lost samples to ``on_occluded(body)``, always from the executor's thread. A
+watcher thread only waits for the UDP socket to become readable, wakes the executor through a
+guard condition, and sleeps until the executor has emptied the socket: the two never contend
+for the GIL, which under a flood of datagrams would cut the throughput tenfold.
 """
 
 from __future__ import annotations
 
-import collections
+import select
 import socket
 import threading
 import time
@@ -27,6 +28,8 @@ from quad_mocap_bridge.vicon_receiver import ViconReceiver
 #: possible (so the diagnostics and the stale watch still get their turns).
 REPLAY_TICK_S = 0.001
 REPLAY_BATCH = 500
+#: Datagrams handled per executor turn (the diagnostics and the stale watch get theirs).
+DRAIN_BATCH = 200
 #: Socket receive buffer: about a second of a 100-body, 1 kHz stream.
 RECEIVE_BUFFER = 1 << 22
 
@@ -46,29 +49,41 @@ class UdpInput:
             self.sock.close()
             raise ConfigError(f'udp.address, udp.port: cannot bind {cfg.address}:{cfg.port}: '
                               f'{exc.strerror}') from exc
-        self.sock.settimeout(0.2)
+        self.sock.setblocking(False)
         self.capture = CaptureWriter(cfg.capture_path) if cfg.capture_path else None
-        self._queue: collections.deque = collections.deque()
         self._stop = threading.Event()
+        #: Set while the socket is the watcher's to wait on (the executor has emptied it).
+        self._idle = threading.Event()
+        self._idle.set()
         self._guard = node.create_guard_condition(self._drain)
-        self._thread = threading.Thread(target=self._receive, name='vicon_udp', daemon=True)
+        self._thread = threading.Thread(target=self._watch, name='vicon_udp', daemon=True)
         self._thread.start()
 
-    def _receive(self) -> None:
-        clock = self.node.get_clock()
+    def _watch(self) -> None:
         while not self._stop.is_set():
-            try:
-                datagram, (host, _) = self.sock.recvfrom(MAX_DATAGRAM)
-            except TimeoutError:
+            self._idle.wait(0.2)
+            if not self._idle.is_set():
                 continue
-            except OSError:
+            try:
+                readable, _, _ = select.select([self.sock], [], [], 0.2)
+            except (OSError, ValueError):
                 return  # closed
-            self._queue.append((datagram, host, clock.now().nanoseconds))
-            self._guard.trigger()
+            if readable:
+                self._idle.clear()
+                self._guard.trigger()
 
     def _drain(self) -> None:
-        while self._queue:
-            self.handle(*self._queue.popleft())
+        """Read and handle datagrams, a batch per executor turn so timers still run under a
+        flood; hand the socket back to the watcher once it is empty."""
+        clock = self.node.get_clock()
+        for _ in range(DRAIN_BATCH):
+            try:
+                datagram, (host, _) = self.sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, OSError):
+                self._idle.set()
+                return
+            self.handle(datagram, host, clock.now().nanoseconds)
+        self._guard.trigger()
 
     def handle(self, datagram: bytes, host: str, received_ns: int) -> None:
         """One datagram: captured if asked, parsed, its poses conditioned and published."""
@@ -85,8 +100,9 @@ class UdpInput:
 
     def close(self) -> None:
         self._stop.set()
-        self.sock.close()
+        self._idle.set()
         self._thread.join(timeout=1.0)
+        self.sock.close()
         if self.capture is not None:
             self.capture.close()
 

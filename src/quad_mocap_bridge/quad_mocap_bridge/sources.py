@@ -10,6 +10,7 @@ times are. A malformed file raises :class:`MocapFileError` naming the file, line
 from __future__ import annotations
 
 import csv
+import functools
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -384,6 +385,7 @@ def topic_body(topic: str) -> str:
     return body_name('_'.join(parts))
 
 
+@functools.lru_cache(maxsize=1024)
 def body_name(name: str) -> str:
     """A mocap subject name made a valid ROS name token (``Rigid Body 1`` → ``Rigid_Body_1``)."""
     token = ''.join(c if c.isascii() and (c.isalnum() or c == '_') else '_' for c in name)
