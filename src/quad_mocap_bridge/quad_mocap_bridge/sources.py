@@ -12,7 +12,6 @@ from __future__ import annotations
 import csv
 import functools
 import math
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -436,9 +435,3 @@ def read(path: str | Path, fmt: str = 'auto', up: str = '', body: str = 'vicon0'
         return read_bag(path)
     raise ValueError(f'format must be auto or one of {", ".join(FORMATS)}, got {fmt!r}')
 
-
-def iter_poses(recording: Recording) -> Iterator[tuple[Frame, BodyPose]]:
-    """Every (frame, pose) in order."""
-    for frame in recording.frames:
-        for pose in frame.poses:
-            yield frame, pose

@@ -214,3 +214,24 @@ def test_unknown_format_and_body_names(tmp_path):
     assert sources.body_name('Rigid Body 1') == 'Rigid_Body_1'
     assert sources.body_name('3dm') == '_3dm'
     assert sources.topic_body('/vrpn_mocap/cf1/pose') == 'cf1'
+
+
+def test_recorder_captures_live_datagrams(tmp_path):
+    import socket
+    import threading
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(('127.0.0.1', 0))
+        port = probe.getsockname()[1]
+    out, count = tmp_path / 'live.vcap', []
+    thread = threading.Thread(target=lambda: count.append(
+        capture.record(out, '127.0.0.1', port, 1.0)))
+    thread.start()
+    quad = ViconObject('quad', (1.0, 2.0, 3.0), (0.0, 0.0, 0.0))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sender:
+        for n in range(1, 4):
+            threading.Event().wait(0.1)
+            sender.sendto(encode(n, [quad]), ('127.0.0.1', port))
+    thread.join()
+    assert count == [3]
+    assert [f.frame_number for f in sources.read(out).frames] == [1, 2, 3]
