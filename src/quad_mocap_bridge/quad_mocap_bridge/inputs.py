@@ -120,7 +120,7 @@ class ReplayInput:
             raise ConfigError('replay.path: required with source replay')
         try:
             self.recording = sources.read(cfg.path, cfg.format, cfg.up, cfg.euroc_body,
-                                          cfg.nexus_rotation)
+                                          cfg.nexus_rotation, cfg.topics)
         except (sources.MocapFileError, ValueError) as exc:
             raise ConfigError(f'replay.path: {exc}') from exc
         log = node.get_logger()

@@ -34,6 +34,9 @@ class ReplayConfig:
     nexus_rotation: str = spec('helical', choices=NEXUS_ROTATIONS)
     #: The body name of a EuRoC file (it names none).
     euroc_body: str = spec('vicon0')
+    #: A bag's PoseStamped topics to replay; empty: its /vrpn_mocap/<body>/pose topics (or
+    #: every PoseStamped topic if it has none).
+    topics: tuple[str, ...] = spec(())
     #: Start once the configured body's pose topic has this many subscribers (best-effort
     #: poses sent before a subscriber matched are lost to it).
     wait_subscribers: int = spec(0, low=0, high=100)

@@ -344,7 +344,8 @@ POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
 def read_bag(path: str | Path, topics: tuple[str, ...] = ()) -> Recording:
     """PoseStamped topics of a rosbag2 MCAP bag (a folder or one ``.mcap``), by header stamp.
 
-    ``topics``: which ones (default: every PoseStamped topic). A body is named from its topic:
+    ``topics``: which ones (default: the ``/vrpn_mocap/<body>/pose`` topics, or every
+    PoseStamped topic if there are none). A body is named from its topic:
     ``/vrpn_mocap/<body>/pose`` gives ``<body>``.
     """
     from mcap.exceptions import McapError
@@ -363,10 +364,12 @@ def read_bag(path: str | Path, topics: tuple[str, ...] = ()) -> Recording:
                 for schema, channel, _, msg in reader.iter_decoded_messages(
                         topics=list(topics) or None):
                     if schema is not None and schema.name == POSE_TYPE:
-                        frames.append(_bag_frame(channel.topic, msg))
+                        frames.append((channel.topic, _bag_frame(channel.topic, msg)))
     except (McapError, OSError, ValueError, KeyError, EOFError) as exc:
         raise MocapFileError(f'{path}: cannot read the bag: {type(exc).__name__}: {exc}') \
             from exc
+    mocap = {t for t, _ in frames if t.startswith('/vrpn_mocap/')}
+    frames = [f for t, f in frames if topics or not mocap or t in mocap]
     return Recording(path, 'bag', tuple(frames), (), 'capture')
 
 
@@ -418,7 +421,7 @@ def detect(path: str | Path) -> str:
 
 
 def read(path: str | Path, fmt: str = 'auto', up: str = '', body: str = 'vicon0',
-         nexus_rotation: str = 'helical') -> Recording:
+         nexus_rotation: str = 'helical', topics: tuple[str, ...] = ()) -> Recording:
     """Any supported file; ``up`` '' is the format's own default (Motive y, the others z)."""
     from quad_mocap_bridge import capture
 
@@ -432,6 +435,6 @@ def read(path: str | Path, fmt: str = 'auto', up: str = '', body: str = 'vicon0'
     if fmt == 'capture':
         return capture.read_capture(path, up or 'z')
     if fmt == 'bag':
-        return read_bag(path)
+        return read_bag(path, topics)
     raise ValueError(f'format must be auto or one of {", ".join(FORMATS)}, got {fmt!r}')
 

@@ -151,12 +151,14 @@ def test_bag_pose_topics(tmp_path):
                    'pose': {'position': {'x': 0.1 * k, 'y': 0.0, 'z': 1.0},
                             'orientation': {'x': 0.0, 'y': 0.0, 'z': H, 'w': H}}}
             writer.write_message('/vrpn_mocap/cf1/pose', schema, msg, log_time=k, publish_time=k)
+            writer.write_message('/reference', schema, msg, log_time=k, publish_time=k)
         writer.finish()
     rec = sources.read(bag)
     assert rec.format == 'bag' and rec.bodies == ('cf1',) and rec.time_kind == 'capture'
     assert [f.t_ns for f in rec.frames] == [100_000_000_000, 100_010_000_000, 100_020_000_000]
     np.testing.assert_allclose(rec.frames[2].poses[0].position, [0.2, 0.0, 1.0])
     np.testing.assert_allclose(rec.frames[2].poses[0].quaternion, [H, 0, 0, H])
+    assert sources.read(bag, topics=('/reference',)).bodies == ('reference',)
 
 
 def _edit(tmp_path: Path, source: Path, line: int, old: str, new: str) -> Path:
