@@ -165,6 +165,13 @@ def test_bad_campaign_file_is_bad_input_naming_the_key(tmp_path, capfd):
     assert not (tmp_path / 'out').exists()
 
 
+def test_zero_workers_is_bad_input(tmp_path, capfd):
+    path = write_campaign(tmp_path, samples=2, batch_size=2)
+    assert cli.main(['campaign', str(path), '--out', str(tmp_path / 'out'),
+                     '--workers', '0']) == cli.BAD_INPUT
+    assert '--workers: must be at least 1, got 0' in capfd.readouterr().err
+
+
 def test_out_folder_of_something_else_is_not_replaced(tmp_path, capfd):
     path = write_campaign(tmp_path, samples=2, batch_size=2)
     keep = tmp_path / 'precious'

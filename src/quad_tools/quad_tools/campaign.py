@@ -12,11 +12,15 @@ the same noise alone (``--rerun``), in a shorter last batch, or for a controller
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
+import os
 import warnings
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from quad_core import config
@@ -188,13 +192,23 @@ def _check_sweep(campaign: Campaign, scenario: Scenario) -> None:
 # --- running -------------------------------------------------------------------------------------
 
 def run_batch(setup: Setup, campaign: Campaign, batch: int, count: int) -> BatchMetrics:
-    """Fly the first ``count`` samples of batch ``batch``: the unit of work, local or remote."""
+    """Fly the first ``count`` samples of batch ``batch``: the unit of work, local or remote.
+
+    It runs on one numba thread: a campaign is parallel across batches (processes), and the
+    batch kernels' per-step thread barriers cost 3-10x on a machine with other load (measured:
+    64 vehicles, 12 s sensed, 2.3 s on one thread against 7-23 s on two, on 2 busy cores).
+    """
     first = batch * campaign.batch_size
     scenario = batch_scenario(setup.scenario, batch_conditions(campaign, batch))
     airframes = [setup.nominal.scaled(**sample_factors(campaign, i))
                  for i in range(first, first + count)]
-    metrics, _ = simulate(dataclasses.replace(setup, scenario=scenario), airframes,
-                          sensor_rows=(np.arange(count), campaign.batch_size))
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)  # for this thread only
+    try:
+        metrics, _ = simulate(dataclasses.replace(setup, scenario=scenario), airframes,
+                              sensor_rows=(np.arange(count), campaign.batch_size))
+    finally:
+        numba.set_num_threads(threads)
     return metrics
 
 
@@ -213,14 +227,16 @@ class Outcome:
                      for k in ('rmse', 'max_error', 'max_yaw_error', 'diverged')))
 
 
-def run(plan: Plan, scheduler: str | None = None,
-        progress: Progress | None = None) -> dict[str, Outcome]:
-    """Every controller's samples, locally in batches or as Dask tasks on ``scheduler``."""
+def run(plan: Plan, scheduler: str | None = None, progress: Progress | None = None,
+        workers: int | None = None) -> dict[str, Outcome]:
+    """Every controller's samples: batches on ``workers`` local processes (default: one per
+    core), or as Dask tasks on ``scheduler``."""
     tasks = [(e.name, b, n) for e in plan.entries() for b, n in plan.batches(e)]
     total = sum(n for *_, n in tasks)
     done: dict[tuple[str, int], BatchMetrics] = {}
     flown = 0
-    for (name, b, n), metrics in (_local(plan, tasks) if scheduler is None
+    for (name, b, n), metrics in (_local(plan, tasks, workers or os.cpu_count() or 1)
+                                  if scheduler is None
                                   else _distributed(plan, tasks, scheduler)):
         done[name, b] = metrics
         flown += n
@@ -230,15 +246,25 @@ def run(plan: Plan, scheduler: str | None = None,
             for e in plan.entries()}
 
 
-def _local(plan: Plan, tasks: list[tuple[str, int, int]]):
-    for name, b, n in tasks:
-        yield (name, b, n), run_batch(plan.setups[name], plan.campaign, b, n)
+def _local(plan: Plan, tasks: list[tuple[str, int, int]], workers: int):
+    if workers == 1:
+        for name, b, n in tasks:
+            yield (name, b, n), run_batch(plan.setups[name], plan.campaign, b, n)
+        return
+    # spawn: forking a process whose numba thread pool is running is unsafe.
+    context = multiprocessing.get_context('spawn')
+    with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=context) as pool:
+        futures = {pool.submit(run_batch, plan.setups[name], plan.campaign, b, n): (name, b, n)
+                   for name, b, n in tasks}
+        for future in as_completed(futures):
+            yield futures[future], future.result()
 
 
 def _distributed(plan: Plan, tasks: list[tuple[str, int, int]], address: str):
     """The same batches as Dask tasks; results come back as they finish."""
     try:
-        from distributed import Client, as_completed
+        from distributed import Client
+        from distributed import as_completed as completed
     except ImportError as exc:
         raise ConfigError('--scheduler: needs the distributed extra '
                           '(pip install -r requirements/distributed.txt)') from exc
@@ -249,7 +275,7 @@ def _distributed(plan: Plan, tasks: list[tuple[str, int, int]], address: str):
     with client:
         futures = {client.submit(run_batch, plan.setups[name], plan.campaign, b, n,
                                  pure=False): (name, b, n) for name, b, n in tasks}
-        for future in as_completed(futures):
+        for future in completed(futures):
             yield futures[future], future.result()
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -165,7 +166,9 @@ def headline(summary: dict[str, Any]) -> str:
 
 
 def _mm(value: float | None) -> str:
-    return 'n/a' if value is None or not np.isfinite(value) else f'{value * 1000:.3g} mm'
+    if value is None or np.isnan(value):
+        return 'n/a'
+    return '∞ (diverged)' if np.isinf(value) else f'{value * 1000:.3g} mm'
 
 
 def write_rerun(plan: Plan, index: int, out: Path, progress: Callable[[str], Progress]
@@ -208,6 +211,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='output folder (replaced; with --rerun, a rerun_* folder is added)')
     parser.add_argument('--scheduler', metavar='ADDRESS',
                         help='run the batches as tasks on this Dask scheduler (tcp://host:8786)')
+    parser.add_argument('--workers', type=int, metavar='N',
+                        help='local processes, each flying one batch at a time (default: one '
+                             'per core)')
     parser.add_argument('--rerun', type=int, metavar='INDEX',
                         help='re-run sample INDEX alone, fully recorded')
     parser.add_argument('--controller', action='append', default=[], metavar='NAME',
@@ -217,6 +223,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main_campaign(args: argparse.Namespace, progress: Callable[[str], Progress]) -> int:
     """Run ``quad campaign``; 0 when it completes (whatever the success rates), 2 on bad input."""
     try:
+        if args.workers is not None and args.workers < 1:
+            raise ConfigError(f'--workers: must be at least 1, got {args.workers}')
         plan = load_plan(args.campaign, args.controller)
         for note in plan.notes:
             print(note, file=sys.stderr)
@@ -228,13 +236,16 @@ def main_campaign(args: argparse.Namespace, progress: Callable[[str], Progress])
             return 0
         report.replace_output(args.out, marker='summary.json')
         start = time.monotonic()
-        outcomes = run(plan, args.scheduler, progress(f'{plan.path.stem} campaign'))
+        outcomes = run(plan, args.scheduler, progress(f'{plan.path.stem} campaign'),
+                       args.workers)
         wall = time.monotonic() - start
     except (ConfigError, ValueError) as exc:
         print(f'quad campaign: error: {exc}', file=sys.stderr)
         return BAD_INPUT
     summary = summarise(plan, outcomes, args.campaign, args.out)
-    summary['run'] = {'scheduler': args.scheduler or 'local', 'wall_s': wall,
+    summary['run'] = {'scheduler': args.scheduler or 'local',
+                      'workers': None if args.scheduler else args.workers or os.cpu_count(),
+                      'wall_s': wall,
                       'samples_per_s': sum(len(o.rmse) for o in outcomes.values()) / wall}
     write(plan, outcomes, summary, args.out)
     print(headline(summary))

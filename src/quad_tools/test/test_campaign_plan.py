@@ -185,3 +185,18 @@ def test_max_samples_cuts_a_controller_short(plan):
     assert plan.campaign.samples_for(entry) == 11
     assert plan.batches(entry) == [(0, 8), (1, 3)]
     assert plan.batches(plan.campaign.controllers[0]) == [(0, 8), (1, 8)]
+
+
+def test_the_default_campaign_loads():
+    plan = load_plan('paper_helix')
+    assert list(plan.setups) == ['paper_table1', 'paper_robust']
+    assert plan.campaign.samples >= 1000
+    assert plan.scenario.duration_s == plan.campaign.duration_s
+
+
+def test_the_pelican_campaign_runs_fewer_se3_samples():
+    plan = load_plan('pelican_impulse')
+    assert list(plan.setups) == ['pelican_table1', 'pelican_synth', 'pelican_robust',
+                                 'pelican_pid', 'pelican_se3']
+    runs = {e.name: plan.campaign.samples_for(e) for e in plan.entries()}
+    assert runs['pelican_se3'] == 256 and runs['pelican_pid'] == plan.campaign.samples
