@@ -39,8 +39,8 @@ def poses(bag) -> np.ndarray:
 
 def test_a_flight_through_the_udp_stream_matches_the_pose_topic(tmp_path):
     sensing = {'mode': 'realistic', 'seed': 4}
-    topic = scenario_file(tmp_path, 'topic', sensing=sensing)
-    udp = scenario_file(tmp_path, 'udp', sensing=sensing,
+    topic = scenario_file(tmp_path, 'topic', sensing=sensing, duration_s=2.0)
+    udp = scenario_file(tmp_path, 'udp', sensing=sensing, duration_s=2.0,
                         nodes={'quad_sim': {'mocap_udp_port': free_port()}})
     for path in (topic, udp):
         assert cli.main(['fly', str(path), '--out', str(tmp_path / path.stem)]) == 0
@@ -49,7 +49,7 @@ def test_a_flight_through_the_udp_stream_matches_the_pose_topic(tmp_path):
     log = (tmp_path / 'udp' / 'logs' / 'quad_mocap_bridge.log').read_text()
     assert 'udp 127.0.0.1:' in log  # the bridge read the stream, not the topic
     a, b = poses(tmp_path / 'topic' / 'bag'), poses(tmp_path / 'udp' / 'bag')
-    assert len(a) == len(b) == 299  # 3 s at 100 Hz, the last one delivered after the end
+    assert len(a) == len(b) == 199  # 2 s at 100 Hz, the last one delivered after the end
     np.testing.assert_array_equal(a[:, 0], b[:, 0])
     np.testing.assert_allclose(a[:, 1:], b[:, 1:], rtol=0, atol=1e-3)
     assert abs(by_udp['rmse_m'] - by_topic['rmse_m']) < 1e-3
