@@ -15,7 +15,7 @@ metrics to the last bit. Only ratios within one run are comparable: the host may
 
 Run from the repository root::
 
-    ./quad bench campaign_speed [--batches 4] [--batch-size 64] [--duration 10]
+    ./quad bench campaign_speed [--batches 4] [--batch-size 64] [--duration 20]
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--controller', default='paper_robust')
     parser.add_argument('--batches', type=int, default=4)
     parser.add_argument('--batch-size', type=int, default=64)
-    parser.add_argument('--duration', type=float, default=10.0, help='simulated s per sample')
+    parser.add_argument('--duration', type=float, default=20.0, help='simulated s per sample')
     return parser
 
 
@@ -47,7 +47,7 @@ def _threaded(plan: campaign.Plan, name: str) -> Outcome:
     """The baseline: each batch in this process on numba's whole thread pool."""
     setup, c = plan.setups[name], plan.campaign
     parts = []
-    for b, n in plan.batches(c.controllers[0]):
+    for b, n in plan.batches(plan.entries()[0]):
         scenario = batch_scenario(setup.scenario, batch_conditions(c, b))
         airframes = [setup.nominal.scaled(**sample_factors(c, b * c.batch_size + i))
                      for i in range(n)]
@@ -68,12 +68,13 @@ def _timed(label: str, samples: int, fn) -> tuple[Outcome, float]:
 def main() -> None:
     args = _parser().parse_args()
     plan = campaign.load_plan(args.campaign, [args.controller])
-    entry = dataclasses.replace(plan.campaign.controllers[0], max_samples=None)
+    entry = next(e for e in plan.campaign.controllers if e.name == args.controller)
+    entry = dataclasses.replace(entry, max_samples=None)
     c = dataclasses.replace(plan.campaign, controllers=(entry,), batch_size=args.batch_size,
                             samples=args.batches * args.batch_size)
     setup = plan.setups[args.controller]
     setup = dataclasses.replace(setup, scenario=dataclasses.replace(
-        setup.scenario, duration_s=args.duration))
+        setup.scenario, duration_s=args.duration, settle_s=args.duration / 2))
     plan = dataclasses.replace(plan, campaign=c, setups={args.controller: setup})
     cores = os.cpu_count() or 1
     print(f'{c.samples} samples ({args.batches} batches of {args.batch_size}), '
