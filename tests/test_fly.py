@@ -195,6 +195,19 @@ def test_an_out_of_range_parameter_fails_the_node_naming_it(tmp_path):
     assert 'lockstep_timeout_s' in run.stderr
 
 
+@pytest.mark.parametrize('lockstep', [True, False])
+def test_a_simulator_without_a_controller_gives_up(tmp_path, lockstep):
+    spec = NodeSpec('quad_sim', 'quad_sim', 'sim_node',
+                    {'scenario': str(scenario_file(tmp_path, 'alone')), 'lockstep': lockstep,
+                     'start_timeout_s': 2.0})
+    params = tmp_path / 'params.yaml'
+    params.write_text(yaml.safe_dump({spec.name: {'ros__parameters': spec.params}}))
+    run = subprocess.run([*executable(spec), '--ros-args', '--params-file', str(params)],
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 4
+    assert 'not ready within start_timeout_s' in run.stderr
+
+
 def test_ctrl_c_stops_every_node_and_keeps_the_bag(tmp_path):
     path = scenario_file(tmp_path, 'interrupted', duration_s=60.0)
     out = tmp_path / 'fly'

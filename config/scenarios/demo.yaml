@@ -1,7 +1,8 @@
 # The README's first command, flown by the node suite in lockstep: the paper's helix (14) flown by
 # the robust SMC preset on the full rigid-body plant, with the true vehicle 20 % heavier and 10 %
 # stiffer than the controller's model, one impulse shock (Section 4 style) in x at t = 30 s, and
-# the controller on its onboard estimate from the emulated mocap (through the bridge) and IMU.
+# the controller on its onboard estimate from the IMU and the emulated mocap, which the simulator
+# sends as a Vicon UDP Object Stream on loopback through the bridge's parser.
 airframe: paper_table1
 controller: paper_robust
 plant: rigid_body
@@ -29,3 +30,6 @@ disturbances:
 sensing:
   mode: realistic
   seed: 0
+nodes:
+  quad_sim:
+    mocap_udp_port: 51001

@@ -37,8 +37,8 @@ from quad_sim.vicon_emitter import ViconEmitter
 
 #: Reliable with a deep history, so that a recorder that lags behind is never starved.
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-#: Exit code when the controller stops answering in lockstep.
-CONTROLLER_LOST = 3
+#: Exit codes: the controller stopped answering in lockstep; the suite never became ready.
+CONTROLLER_LOST, NOT_READY = 3, 4
 #: In real time, steps taken at once to catch up with the wall clock; past that the simulator
 #: falls behind real time instead of sprinting (the closing realtime_factor tells).
 MAX_CATCH_UP = 5
@@ -59,6 +59,8 @@ class SimParams:
     start_hovering: bool = spec(False)
     lockstep: bool = spec(True)
     lockstep_timeout_s: float = spec(5.0, low=0.01, high=600.0, unit='s')
+    #: Give up (exit 4) when the suite is not ready to fly within this long of the start.
+    start_timeout_s: float = spec(60.0, low=1.0, high=3600.0, unit='s')
     #: In lockstep, re-send an unanswered step after this long (best-effort topics may drop).
     resend_s: float = spec(0.2, low=0.001, high=60.0, unit='s')
     #: Width of the half-sine impulses injected on /quad_sim/disturbance.
@@ -106,6 +108,7 @@ class SimNode(Node):
         self._echo_ns: int | None = None
         self._sent_wall = self._resent_wall = self._first_wall = time.monotonic()
         self._start_wall: float | None = None
+        self._created_wall = time.monotonic()
         self._interfaces()
         if cfg.lockstep:
             self.create_timer(0.01, self._watchdog)
@@ -192,7 +195,7 @@ class SimNode(Node):
         now = time.monotonic()
         if self._start_wall is None:
             if not self._ready():
-                return
+                return self._check_start(now)
             self._start_wall = now
         due = int((now - self._start_wall) / self.period) + 1 - self.k
         if due > MAX_CATCH_UP:  # too far behind: give the lost time up rather than sprint
@@ -206,21 +209,31 @@ class SimNode(Node):
         """The controller publishes commands, and every listed topic has its subscriber (the
         recorder), so the flight is recorded from its first message and flown from its first
         step."""
-        own = {'/quad_smc/motor_command', '/quad_sim/disturbance', self.cfg.mocap_echo_topic}
+        echo = self.cfg.mocap_echo_topic
+        own = {'/quad_smc/motor_command', '/quad_sim/disturbance', echo}
         return (self.count_publishers('/quad_smc/motor_command') > 0
                 and self.pub_truth.get_subscription_count() >= self.cfg.start_subscribers
                 and all(self.count_subscribers(t) > int(t in own)
                         for t in self.cfg.start_topics)
-                and (not self.cfg.mocap_echo_topic or self.count_subscribers(
-                    self.cfg.mocap_echo_topic) > self.cfg.echo_subscribers))
+                and (not echo or self.count_subscribers(echo)
+                     >= self.cfg.echo_subscribers + int(self.cfg.lockstep)))  # + our echo
+
+    def _check_start(self, now: float) -> None:
+        if now - self._created_wall > self.cfg.start_timeout_s:
+            self.get_logger().error(
+                f'not ready within start_timeout_s {self.cfg.start_timeout_s:g} s: no '
+                f'controller publishing motor commands, or too few subscribers on the ground '
+                f'truth ({self.cfg.start_subscribers}), the recorded topics or '
+                f'{self.cfg.mocap_echo_topic or "the mocap"} ({self.cfg.echo_subscribers})')
+            raise SystemExit(NOT_READY)
 
     def _watchdog(self) -> None:
         """Lockstep: start once the controller listens; re-send; give up past the timeout."""
+        now = time.monotonic()
         if not self._sent:
             if self._ready():
                 self._publish_step()
-            return
-        now = time.monotonic()
+            return self._check_start(now)
         if now - self._sent_wall > self.cfg.lockstep_timeout_s:
             self.get_logger().error(f'controller lost: no motor command for t = {self.t:.3f} s '
                                     f'within {self.cfg.lockstep_timeout_s:g} s')

@@ -27,7 +27,7 @@ from quad_tools.wiring import NodeSpec, nodes, params_file
 STOP_TIMEOUT_S = 10.0
 #: Seconds the recorder gets to take the last messages before it is stopped.
 DRAIN_S = 0.5
-SIM_EXIT = {0: 'completed', 2: 'bad input', 3: 'controller lost'}
+SIM_EXIT = {0: 'completed', 2: 'bad input', 3: 'controller lost', 4: 'suite not ready'}
 
 
 @dataclass
