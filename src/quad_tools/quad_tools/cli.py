@@ -98,8 +98,9 @@ def _headline(result: dict) -> str:
         verdict = 'fails for ' + ', '.join(failed) if failed else 'all channels hold'
         lines.append(f'gain check: {verdict}')
     for d in result['disturbances']:
+        recovery = 'never' if d['recovery_s'] is None else f"{d['recovery_s']:.3g} s"
         lines.append(f"impulse {d['peak_n']:g} N on {d['axis']} at {d['t']:g} s: peak error "
-                     f"{mm(d['peak_error_m'])}, recovery {d['recovery_s']} s")
+                     f"{mm(d['peak_error_m'])}, recovery {recovery}")
     if 'flight' in result:
         f = result['flight']
         factor = f"{f['realtime_factor']:.2f}x" if f['realtime_factor'] else 'n/a'
