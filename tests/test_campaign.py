@@ -87,6 +87,7 @@ def test_samples_csv_agrees_with_the_summary(local_run):
     for name, c in summary['controllers'].items():
         ran = [r for r in rows if r[f'{name}.success']]
         assert len(ran) == c['samples_run']
+        assert all(int(r['index']) % BATCH < c['samples_run'] / (SAMPLES // BATCH) for r in ran)
         assert sum(r[f'{name}.success'] == 'True' for r in ran) == c['succeeded']
         assert sum(r[f'{name}.diverged'] == 'True' for r in ran) == c['diverged']
     # The samples of one batch share its impulse; the next batch draws its own.
@@ -121,9 +122,10 @@ def test_rerun_reproduces_the_worst_cases(local_run, monkeypatch):
     assert summary_of(out) == summary  # a re-run leaves the campaign's output alone
 
 
-def test_rerun_beyond_max_samples_is_bad_input(local_run, capfd):
+def test_rerun_of_a_sample_not_flown_is_bad_input(local_run, capfd):
     _, path, out = local_run
-    code = cli.main(['campaign', str(path), '--out', str(out), '--rerun', str(LIMITED),
+    # paper_table1 flies the first LIMITED / 2 samples of each of the two batches.
+    code = cli.main(['campaign', str(path), '--out', str(out), '--rerun', str(LIMITED // 2),
                      '--controller', 'paper_table1'])
     assert code == cli.BAD_INPUT
     assert 'max_samples' in capfd.readouterr().err

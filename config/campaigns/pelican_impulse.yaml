@@ -10,8 +10,8 @@ controllers:
   - pelican_synth            # the paper's law, β synthesized from eq. (13)
   - pelican_robust           # synthesized β with impulse margin, boundary layer
   - pelican_pid              # PX4-style cascaded PID
-  - name: pelican_se3        # RotorPy's SE3Control: one vehicle at a time, so fewer samples
-    max_samples: 256
+  - name: pelican_se3        # RotorPy's SE3Control: one vehicle at a time (about 1 ms per
+    max_samples: 64          # vehicle-step here), so 2 samples of each batch
 samples: 2048
 seed: 0
 batch_size: 64

@@ -121,9 +121,22 @@ class Plan:
         return [c for c in self.campaign.controllers if c.name in self.setups]
 
     def batches(self, entry: ControllerEntry) -> list[tuple[int, int]]:
-        """(batch index, samples in it) of one controller's samples."""
-        n, size = self.campaign.samples_for(entry), self.campaign.batch_size
-        return [(b, min(size, n - b * size)) for b in range(-(-n // size))]
+        """(batch index, how many of its first samples) one controller flies. With
+        ``max_samples`` they are the first few of every batch, so that a controller flying
+        fewer samples still meets every batch's impulse and sensing draws."""
+        total, size = self.campaign.samples, self.campaign.batch_size
+        full = [min(size, total - b * size) for b in range(-(-total // size))]
+        wanted = self.campaign.samples_for(entry)
+        if wanted == total:
+            return list(enumerate(full))
+        share, extra = divmod(wanted, len(full))
+        counts = [min(f, share + (b < extra)) for b, f in enumerate(full)]
+        return [(b, n) for b, n in enumerate(counts) if n]
+
+    def flies(self, entry: ControllerEntry, index: int) -> bool:
+        """Whether this controller flies sample ``index``."""
+        batch, row = divmod(index, self.campaign.batch_size)
+        return row < dict(self.batches(entry)).get(batch, 0)
 
 
 def load_plan(name_or_path: str, only: Sequence[str] = ()) -> Plan:
@@ -214,17 +227,21 @@ def run_batch(setup: Setup, campaign: Campaign, batch: int, count: int) -> Batch
 
 @dataclass
 class Outcome:
-    """One controller's metrics, one entry per sample it ran, in sample order."""
+    """One controller's metrics, one entry per sample it flew, in sample order."""
 
+    #: Sample indices.
+    index: np.ndarray
     rmse: np.ndarray
     max_error: np.ndarray
     yaw_max_error: np.ndarray
     diverged: np.ndarray
 
     @classmethod
-    def join(cls, parts: Sequence[BatchMetrics]) -> Outcome:
-        return cls(*(np.concatenate([getattr(m, k) for m in parts])
-                     for k in ('rmse', 'max_error', 'max_yaw_error', 'diverged')))
+    def join(cls, parts: Sequence[tuple[int, BatchMetrics]], batch_size: int) -> Outcome:
+        """From (batch index, its metrics), each the first samples of its batch."""
+        index = np.concatenate([b * batch_size + np.arange(m.n) for b, m in parts])
+        return cls(index, *(np.concatenate([getattr(m, k) for _, m in parts])
+                            for k in ('rmse', 'max_error', 'max_yaw_error', 'diverged')))
 
 
 def run(plan: Plan, scheduler: str | None = None, progress: Progress | None = None,
@@ -242,7 +259,8 @@ def run(plan: Plan, scheduler: str | None = None, progress: Progress | None = No
         flown += n
         if progress is not None:
             progress(flown / total)
-    return {e.name: Outcome.join([done[e.name, b] for b, _ in plan.batches(e)])
+    return {e.name: Outcome.join([(b, done[e.name, b]) for b, _ in plan.batches(e)],
+                                 plan.campaign.batch_size)
             for e in plan.entries()}
 
 

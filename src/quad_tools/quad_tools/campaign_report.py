@@ -96,12 +96,12 @@ def summarise(plan: Plan, outcomes: dict[str, Outcome], campaign_arg: str,
               out: Path) -> dict[str, Any]:
     """Every key of summary.json but ``run``."""
     c = plan.campaign
-    table = sample_table(plan, max(len(o.rmse) for o in outcomes.values()))
+    table = sample_table(plan, c.samples)
     ranges = swept_ranges(plan)
     controllers = {}
     for name, o in outcomes.items():
-        n, ok = len(o.rmse), success(o, c.success)
-        order = np.lexsort((np.arange(n), -np.nan_to_num(o.max_error, nan=np.inf),
+        n, ok = len(o.index), success(o, c.success)
+        order = np.lexsort((o.index, -np.nan_to_num(o.max_error, nan=np.inf),
                             -o.diverged.astype(int)))
         controllers[name] = {
             'samples_requested': c.samples, 'samples_run': n, 'succeeded': int(ok.sum()),
@@ -109,19 +109,20 @@ def summarise(plan: Plan, outcomes: dict[str, Outcome], campaign_arg: str,
             'max_error_m': _stats(o.max_error, o.diverged), 'rmse_m': _stats(o.rmse, o.diverged),
             'worst': [_worst(plan, o, ok, int(i), name, campaign_arg, out)
                       for i in order[:c.worst]],
-            'success_vs': {k: _binned(table[k][:n], ok, *r) for k, r in ranges.items()}}
+            'success_vs': {k: _binned(table[k][o.index], ok, *r) for k, r in ranges.items()}}
     return {'campaign': plan.path.stem, 'scenario': plan.campaign.scenario,
             'seed': c.seed, 'samples': c.samples, 'batch_size': c.batch_size,
             'duration_s': plan.scenario.duration_s, 'settle_s': plan.scenario.settle_s,
             'success_bounds': vars(c.success), 'controllers': controllers}
 
 
-def _worst(plan: Plan, o: Outcome, ok: np.ndarray, i: int, name: str, campaign_arg: str,
+def _worst(plan: Plan, o: Outcome, ok: np.ndarray, k: int, name: str, campaign_arg: str,
            out: Path) -> dict[str, Any]:
-    batch = i // plan.campaign.batch_size
-    return {'index': i, 'batch': batch, 'rmse_m': float(o.rmse[i]),
-            'max_error_m': float(o.max_error[i]), 'yaw_max_error_rad': float(o.yaw_max_error[i]),
-            'diverged': bool(o.diverged[i]), 'success': bool(ok[i]),
+    """Entry k of the outcome, as a worst case."""
+    i, batch = int(o.index[k]), int(o.index[k]) // plan.campaign.batch_size
+    return {'index': i, 'batch': batch, 'rmse_m': float(o.rmse[k]),
+            'max_error_m': float(o.max_error[k]), 'yaw_max_error_rad': float(o.yaw_max_error[k]),
+            'diverged': bool(o.diverged[k]), 'success': bool(ok[k]),
             'factors': sample_factors(plan.campaign, i),
             'conditions': conditions_dict(batch_conditions(plan.campaign, batch)),
             'rerun': f'./quad campaign {campaign_arg} --out {out} --rerun {i} --controller {name}'}
@@ -133,11 +134,11 @@ def write(plan: Plan, outcomes: dict[str, Outcome], summary: dict[str, Any], out
     table = sample_table(plan, plan.campaign.samples)
     columns = {**table}
     for name, o in outcomes.items():
-        n, ok = len(o.rmse), success(o, plan.campaign.success)
+        ok = success(o, plan.campaign.success)
         for key, values in (('rmse_m', o.rmse), ('max_error_m', o.max_error),
                             ('diverged', o.diverged), ('success', ok)):
             padded = np.full(plan.campaign.samples, '', dtype=object)
-            padded[:n] = values
+            padded[o.index] = values
             columns[f'{name}.{key}'] = padded
     with open(out / 'samples.csv', 'w', newline='', encoding='utf-8') as f:
         writer = csv.writer(f)
@@ -177,17 +178,18 @@ def write_rerun(plan: Plan, index: int, out: Path, progress: Callable[[str], Pro
     report.json (with a ``campaign_sample`` block), timeseries.csv and plots/."""
     c, results = plan.campaign, []
     for entry in plan.entries():
-        if index >= c.samples_for(entry):
-            raise ConfigError(f'--rerun {index}: {entry.name} ran samples 0 to '
-                              f'{c.samples_for(entry) - 1} (max_samples)')
+        if not plan.flies(entry, index):
+            raise ConfigError(f'--rerun {index}: {entry.name} did not fly that sample '
+                              f'(max_samples: the first {dict(plan.batches(entry)).get(0)} '
+                              f'of each batch)')
     for entry in plan.entries():
         setup, metrics, rec = fly_sample(plan, entry.name, index,
                                          progress(f'{entry.name} sample {index}'))
         summary = report.vehicle_summary(metrics, 0)
         result = report.build_report(setup, f'{plan.path.stem}[{index}]', summary, rec, None)
         batch = index // c.batch_size
-        ok = success(Outcome(metrics.rmse, metrics.max_error, metrics.max_yaw_error,
-                             metrics.diverged), c.success)
+        ok = success(Outcome(np.array([index]), metrics.rmse, metrics.max_error,
+                             metrics.max_yaw_error, metrics.diverged), c.success)
         result['campaign_sample'] = {'campaign': str(plan.path), 'index': index, 'batch': batch,
                                      'success': bool(ok[0]),
                                      'factors': sample_factors(c, index),

@@ -180,11 +180,15 @@ def test_scaled_airframe_carries_the_motor_factors(plan):
     assert p1.voltage_max_v == p0.voltage_max_v and a.mass_kg == nominal.mass_kg
 
 
-def test_max_samples_cuts_a_controller_short(plan):
+def test_max_samples_spreads_a_shorter_run_over_every_batch(plan):
     entry = dataclasses.replace(plan.campaign.controllers[0], max_samples=11)
     assert plan.campaign.samples_for(entry) == 11
-    assert plan.batches(entry) == [(0, 8), (1, 3)]
+    # The first samples of each batch, so every batch's impulse and sensing are met.
+    assert plan.batches(entry) == [(0, 6), (1, 5)]
+    assert [i for i in range(16) if plan.flies(entry, i)] == [0, 1, 2, 3, 4, 5, 8, 9, 10, 11, 12]
     assert plan.batches(plan.campaign.controllers[0]) == [(0, 8), (1, 8)]
+    one = dataclasses.replace(entry, max_samples=1)
+    assert plan.batches(one) == [(0, 1)]
 
 
 def test_the_default_campaign_loads():
@@ -199,4 +203,7 @@ def test_the_pelican_campaign_runs_fewer_se3_samples():
     assert list(plan.setups) == ['pelican_table1', 'pelican_synth', 'pelican_robust',
                                  'pelican_pid', 'pelican_se3']
     runs = {e.name: plan.campaign.samples_for(e) for e in plan.entries()}
-    assert runs['pelican_se3'] == 256 and runs['pelican_pid'] == plan.campaign.samples
+    assert runs['pelican_se3'] == 64 and runs['pelican_pid'] == plan.campaign.samples
+    se3 = plan.entries()[-1]
+    assert sum(n for _, n in plan.batches(se3)) == 64
+    assert len(plan.batches(se3)) == len(plan.batches(plan.entries()[0]))
