@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import test_bridge_node as tb
 from geometry_msgs.msg import PoseStamped
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from test_bridge_node import Probe, kill, params, start_bridge, stop, wait_for_bridge
 
 from quad_core import messages as m
@@ -33,10 +33,15 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+DEEP_BEST_EFFORT = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
 def listen(probe: Probe, body: str) -> list[PoseStamped]:
     got: list[PoseStamped] = []
+    # Best effort like SensorDataQoS, but deep: a busy machine can stall this test process
+    # longer than 5 poses, and what is checked is what the bridge sent.
     probe.node.create_subscription(PoseStamped, f'/vrpn_mocap/{body}/pose', got.append,
-                                   qos_profile_sensor_data)
+                                   DEEP_BEST_EFFORT)
     return got
 
 
