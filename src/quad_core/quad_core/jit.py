@@ -1,10 +1,12 @@
-"""numba builds shared by the plant and the controller."""
+"""numba builds and kernels shared by the plant and the controllers."""
 
 from __future__ import annotations
 
+import math
 import types
 from collections.abc import Callable
 
+import numpy as np
 from numba import njit
 
 
@@ -24,3 +26,14 @@ def serial_and_parallel(func: Callable) -> tuple[Callable, Callable]:
         clone.__module__ = func.__module__
         builds.append(njit(cache=True, parallel=parallel)(clone))
     return builds[0], builds[1]
+
+
+@njit(cache=True)
+def finite_state(pos: np.ndarray, vel: np.ndarray, euler: np.ndarray, rates: np.ndarray) -> bool:
+    """Whether one vehicle's state (four 3-vectors) is finite: a controller commands 0 V
+    otherwise, so no NaN reaches a motor."""
+    for a in range(3):
+        if not (math.isfinite(pos[a]) and math.isfinite(vel[a]) and math.isfinite(euler[a])
+                and math.isfinite(rates[a])):
+            return False
+    return True

@@ -29,7 +29,7 @@ from numba import njit, prange
 
 from quad_core.airframe import Airframe
 from quad_core.config import spec
-from quad_core.jit import serial_and_parallel
+from quad_core.jit import finite_state, serial_and_parallel
 from quad_core.mixer import allocation_matrix, voltage_limiter
 from quad_core.rotation import body_rates_from_euler, quat_from_euler
 from quad_core.types import ControlCommand, ReferenceSample, VehicleState
@@ -183,15 +183,6 @@ def _rate_setpoint(c: np.ndarray, euler: np.ndarray, roll_d: float, pitch_d: flo
 
 
 @njit(cache=True)
-def _finite(pos: np.ndarray, vel: np.ndarray, euler: np.ndarray, rates: np.ndarray) -> bool:
-    for a in range(3):
-        if not (math.isfinite(pos[a]) and math.isfinite(vel[a]) and math.isfinite(euler[a])
-                and math.isfinite(rates[a])):
-            return False
-    return True
-
-
-@njit(cache=True)
 def control_step(c: np.ndarray, pos: np.ndarray, vel: np.ndarray, euler: np.ndarray,
                  euler_rate: np.ndarray, ref: np.ndarray, s: np.ndarray,
                  out: np.ndarray) -> None:
@@ -199,7 +190,7 @@ def control_step(c: np.ndarray, pos: np.ndarray, vel: np.ndarray, euler: np.ndar
     :func:`quad_smc.smc.control_step` (the surfaces are NaN). A non-finite state gives 0 V and
     leaves the integrals and filters untouched."""
     out[15:21] = np.nan
-    if not _finite(pos, vel, euler, euler_rate):
+    if not finite_state(pos, vel, euler, euler_rate):
         out[:8] = 0.0
         out[8:15] = np.nan
         return

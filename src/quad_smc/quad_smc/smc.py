@@ -11,7 +11,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from quad_core.jit import serial_and_parallel
+from quad_core.jit import finite_state, serial_and_parallel
 from quad_core.mixer import voltage_limiter
 from quad_core.rotation import wrap_angle
 from quad_smc.reaching import SUPER_TWISTING, sign, switching_term
@@ -103,15 +103,6 @@ def _position_channel(c: np.ndarray, a: int, pos: np.ndarray, vel: np.ndarray, r
 
 
 @njit(cache=True)
-def _finite(pos: np.ndarray, vel: np.ndarray, euler: np.ndarray, rates: np.ndarray) -> bool:
-    for a in range(3):
-        if not (math.isfinite(pos[a]) and math.isfinite(vel[a]) and math.isfinite(euler[a])
-                and math.isfinite(rates[a])):
-            return False
-    return True
-
-
-@njit(cache=True)
 def control_step(c: np.ndarray, pos: np.ndarray, vel: np.ndarray, euler: np.ndarray,
                  rates: np.ndarray, ref: np.ndarray, filt: np.ndarray, integral: np.ndarray,
                  out: np.ndarray) -> None:
@@ -121,7 +112,7 @@ def control_step(c: np.ndarray, pos: np.ndarray, vel: np.ndarray, euler: np.ndar
     voltage (4), rotor speed (4), wrench (F, τ1, τ2, τ3), attitude setpoint (φ_d, θ_d, ψ_d) and
     the six sliding surfaces: 21 values.
     """
-    if not _finite(pos, vel, euler, rates):
+    if not finite_state(pos, vel, euler, rates):
         # Motors off, and the filters and integrals untouched so one bad sample does not
         # poison the commands that follow it.
         out[:8] = 0.0
