@@ -129,9 +129,12 @@ def _replay_csv(tmp_path, env, probe, csv: Path) -> tuple[list, list, dict]:
 
 def test_replayed_csv_and_the_same_data_over_udp_publish_the_same_poses(tmp_path, env, probe):
     csv = DATA / 'nexus_segments.csv'
-    quad, lid, replay = _replay_csv(tmp_path, env, probe, csv)
-    assert (replay['frames_sent'], replay['gaps'], replay['poses_published']) == ('20', '2',
-                                                                                   '38')
+    for _ in range(2):  # best effort: a loaded machine may lose a pose the bridge did send
+        quad, lid, replay = _replay_csv(tmp_path, env, probe, csv)
+        assert (replay['frames_sent'], replay['gaps'], replay['poses_published']) == (
+            '20', '2', '38')
+        if len(quad) == len(lid) == 19:
+            break
     csv_counts = (last_status(probe, 'quad')['occluded'], last_status(probe, 'lid')['occluded'])
 
     rec, port = sources.read(csv), free_port()
@@ -139,11 +142,14 @@ def test_replayed_csv_and_the_same_data_over_udp_publish_the_same_poses(tmp_path
     bridge = start_bridge(env, *params(body='quad', source='udp', diagnostics_period_s=0.1,
                                        **{'udp.port': port, 'udp.stamp': 'frame',
                                           'udp.frame_period_s': 0.01,
-                                          'udp.repeat_is_occlusion': 'false'}))
+                                          'udp.repeat_is_occlusion': 'false',
+                                          'udp.bodies': ['lid']}))
     udp_quad, udp_lid = listen(probe, 'quad'), listen(probe, 'lid')
     out = sender()
     try:
         wait_for_bridge(probe, 'quad')
+        assert probe.spin_until(lambda: probe.node.count_publishers('/vrpn_mocap/lid/pose') > 0,
+                                10.0)  # udp.bodies: published from the start
         probe.spin_until(lambda: False, 0.5)
         for frame in rec.frames:
             objects = [object_of(p.body, p.position, p.quaternion) for p in frame.poses]

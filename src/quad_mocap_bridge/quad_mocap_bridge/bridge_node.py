@@ -77,9 +77,10 @@ class BridgeConfig(ConditionerConfig):
     mavlink: LinkParams = spec(LinkParams())
 
     def __post_init__(self) -> None:
-        if not _TOKEN.fullmatch(self.body):
-            raise ValueError(f'body: must be a name of letters, digits and _ (not starting '
-                             f'with a digit), got {self.body!r}')
+        for key, name in (('body', self.body), *(('udp.bodies', b) for b in self.udp.bodies)):
+            if not _TOKEN.fullmatch(name):
+                raise ValueError(f'{key}: must be a name of letters, digits and _ (not starting '
+                                 f'with a digit), got {name!r}')
 
     @property
     def pose_topic(self) -> str:
@@ -117,7 +118,8 @@ class BridgeNode(Node):
         self.cfg: BridgeConfig = declare(self, BridgeConfig)
         #: Every body seen, by name; the configured body's from the start.
         self.tracks: dict[str, Track] = {}
-        self.track(self.cfg.body)
+        for body in (self.cfg.body, *self.cfg.udp.bodies):
+            self.track(body)
         #: When the node's clock was first seen running (the grace before the first pose).
         self._since: float | None = None
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)

@@ -37,6 +37,10 @@ class UdpConfig:
     repeat_is_occlusion: bool = spec(True)
     #: Record every datagram received to this capture file; empty: do not record.
     capture_path: str = spec('')
+    #: Bodies (besides ``body``) to publish from the start, so that subscribers have matched
+    #: before their first pose; others get their topic when first seen (and their first
+    #: poses may reach no one yet).
+    bodies: tuple[str, ...] = spec(())
 
 
 @dataclass(frozen=True)
