@@ -113,7 +113,8 @@ def test_replay_reproduces_the_recorded_commands_and_shows_a_change(tmp_path):
     same = tmp_path / 'same'
     assert cli.main(['replay', str(flown / 'bag'), '--out', str(same), '--check']) == 0
     result = json.loads((same / 'replay.json').read_text())
-    assert result['same'] and result['compared'] == result['steps'] == 1500
+    # Every step answered and compared: 1500, and one more for each step the simulator re-sent.
+    assert result['same'] and result['compared'] == result['steps'] >= 1500
     # A few steps may differ where the recorded controller took a pose a step late.
     assert result['differing_steps'] <= 0.05 * 1500
     assert (same / 'plots' / 'replay_voltages.png').exists()
