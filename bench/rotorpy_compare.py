@@ -40,6 +40,8 @@ import numpy as np
 
 from quad_core.airframe import Airframe, load_airframe
 from quad_sim.scenario import TrueParams
+from quad_sim.sensors import Sensing
+from quad_smc.se3 import Se3Config, rotorpy_params
 from quad_smc.trajectory import HelixConfig
 from quad_tools.runner import Setup, prepare, simulate
 from quad_tools.scenario import load_scenario
@@ -99,7 +101,8 @@ def _parser() -> argparse.ArgumentParser:
 # --- ours ----------------------------------------------------------------------------------------
 
 def our_setup(args: argparse.Namespace, circle: Circle) -> Setup:
-    """'demo' re-aimed at the circle: Pelican, paper_robust, rigid body, nominal parameters."""
+    """'demo' re-aimed at the circle: Pelican, paper_robust, rigid body, nominal parameters,
+    on the true state (RotorPy's SE3Control gets the true state too)."""
     base, _ = load_scenario('demo')
     trajectory = HelixConfig(radius_m=circle.radius_m, angular_rate_rad_s=circle.omega,
                              altitude_m=circle.altitude_m, climb_rate_m_s=0.0, yaw_rad=0.0)
@@ -107,7 +110,7 @@ def our_setup(args: argparse.Namespace, circle: Circle) -> Setup:
         base, airframe='pelican', controller='paper_robust', trajectory=trajectory,
         duration_s=args.duration, disturbances=(), true_params=TrueParams(),
         settle_s=settle(args.duration), plant='rigid_body', start_on_reference=True,
-        control_rate_hz=args.rate, plant_step_s=0.001)
+        control_rate_hz=args.rate, plant_step_s=0.001, sensing=Sensing(), nodes=None)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter('always')
         setup = prepare(scenario)
@@ -160,24 +163,14 @@ def import_rotorpy() -> dict[str, ModuleType] | str:
 
 
 def pelican_params(stock: dict, pelican: Airframe) -> dict:
-    """RotorPy parameters for our Pelican: '+' rotors, no parasitic drag or lift terms, and a
-    rotor drag k_d whose sum over the rotors at hover equals our linear drag k."""
-    prop = pelican.propulsion
-    positions, spins = pelican.layout
-    hover = math.sqrt(pelican.mass_kg * pelican.gravity_m_s2 / 4 / prop.thrust_coefficient)
+    """RotorPy parameters for our Pelican (``quad_smc.se3.rotorpy_params``, SE3Control's
+    default gains), on RotorPy's own vehicle: a rotor drag k_d whose sum over the rotors at
+    hover equals our linear drag k, and no lift or flapping terms."""
+    hover = math.sqrt(pelican.mass_kg * pelican.gravity_m_s2 / 4
+                      / pelican.propulsion.thrust_coefficient)
     k_drag = float(np.mean(pelican.drag_n_s_m)) / 4 / hover
-    params = copy.deepcopy(stock)
-    params.update(
-        mass=pelican.mass_kg, Ixx=pelican.inertia_kg_m2[0], Iyy=pelican.inertia_kg_m2[1],
-        Izz=pelican.inertia_kg_m2[2], Ixy=0.0, Ixz=0.0, Iyz=0.0,
-        rotor_pos={f'r{i + 1}': np.array([x, y, 0.0]) for i, (x, y) in enumerate(positions)},
-        rotor_directions=np.asarray(spins, dtype=float), c_Dx=0.0, c_Dy=0.0, c_Dz=0.0,
-        k_eta=prop.thrust_coefficient, k_m=pelican.torque_coefficient_m * prop.thrust_coefficient,
-        k_d=k_drag, k_z=k_drag, k_h=0.0, k_flap=0.0, tau_m=prop.time_constant_s,
-        rotor_speed_min=0.0, rotor_speed_max=prop.kv_rad_s_per_v * prop.voltage_max_v)
-    for key in ('kp_att', 'kd_att'):  # the stock gains are the Hummingbird's; use SE3's defaults
-        params.pop(key, None)
-    return params
+    return {**copy.deepcopy(stock), **rotorpy_params(pelican, Se3Config(name='se3')),
+            'k_d': k_drag, 'k_z': k_drag, 'k_h': 0.0}
 
 
 def rotorpy_objects(rp: dict, params: dict, circle: Circle, rate: float) -> dict:
