@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,13 +24,7 @@ from quad_sim.sensors import (
     true_pose,
 )
 
-
-def _config_dir() -> Path:
-    here = Path(__file__).resolve().parents[3] / 'config'
-    return here if here.is_dir() else Path(os.environ['QUAD_CONFIG_DIR'])
-
-
-PELICAN = load_airframe(_config_dir() / 'airframes' / 'pelican.yaml')
+PELICAN = load_airframe('pelican')  # config.config_root() finds config/
 G = PELICAN.gravity_m_s2
 RATE_HZ = 500.0
 STEP_S = 1e-3

@@ -4,9 +4,7 @@ compensation, dropouts and staleness, rejection of bad inputs, Euler rates, batc
 from __future__ import annotations
 
 import dataclasses
-import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,13 +27,7 @@ from quad_sim.sensors import (
 )
 from quad_smc.estimator import REJECTIONS, EstimatorConfig, StateEstimator
 
-
-def _config_dir() -> Path:
-    here = Path(__file__).resolve().parents[3] / 'config'
-    return here if here.is_dir() else Path(os.environ['QUAD_CONFIG_DIR'])
-
-
-PELICAN = load_airframe(_config_dir() / 'airframes' / 'pelican.yaml')
+PELICAN = load_airframe('pelican')  # config.config_root() finds config/
 RATE_HZ = 500.0
 STEP_S = 1e-3
 SUBSTEPS = round(1 / RATE_HZ / STEP_S)
