@@ -21,7 +21,7 @@ from rosbags.highlevel import AnyReader
 
 from quad_tools import cli
 from quad_tools.fly import executable
-from quad_tools.wiring import NodeSpec
+from quad_tools.wiring import NodeSpec, params_file
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 SCENARIO = {
@@ -184,27 +184,25 @@ def test_a_stopped_pose_stream_triggers_the_failsafe(tmp_path):
     assert states[:3] == ['mission', 'hold', 'land']
 
 
-def test_an_out_of_range_parameter_fails_the_node_naming_it(tmp_path):
+def run_simulator_alone(tmp_path: Path, name: str, **params) -> subprocess.CompletedProcess:
+    """``sim_node`` on its own, as ``ros2 run`` starts it with a params file."""
     spec = NodeSpec('quad_sim', 'quad_sim', 'sim_node',
-                    {'scenario': str(scenario_file(tmp_path, 'bad')),
-                     'lockstep_timeout_s': -1.0})
-    params = tmp_path / 'params.yaml'
-    params.write_text(yaml.safe_dump({spec.name: {'ros__parameters': spec.params}}))
-    run = subprocess.run([*executable(spec), '--ros-args', '--params-file', str(params)],
-                         capture_output=True, text=True, timeout=60)
+                    {'scenario': str(scenario_file(tmp_path, name)), **params})
+    path = tmp_path / 'params.yaml'
+    path.write_text(yaml.safe_dump(params_file(spec)))
+    return subprocess.run([*executable(spec), '--ros-args', '--params-file', str(path)],
+                          capture_output=True, text=True, timeout=60)
+
+
+def test_an_out_of_range_parameter_fails_the_node_naming_it(tmp_path):
+    run = run_simulator_alone(tmp_path, 'bad', lockstep_timeout_s=-1.0)
     assert run.returncode == 2
     assert 'lockstep_timeout_s' in run.stderr
 
 
 @pytest.mark.parametrize('lockstep', [True, False])
 def test_a_simulator_without_a_controller_gives_up(tmp_path, lockstep):
-    spec = NodeSpec('quad_sim', 'quad_sim', 'sim_node',
-                    {'scenario': str(scenario_file(tmp_path, 'alone')), 'lockstep': lockstep,
-                     'start_timeout_s': 2.0})
-    params = tmp_path / 'params.yaml'
-    params.write_text(yaml.safe_dump({spec.name: {'ros__parameters': spec.params}}))
-    run = subprocess.run([*executable(spec), '--ros-args', '--params-file', str(params)],
-                         capture_output=True, text=True, timeout=60)
+    run = run_simulator_alone(tmp_path, 'alone', lockstep=lockstep, start_timeout_s=2.0)
     assert run.returncode == 4
     assert 'not ready within start_timeout_s' in run.stderr
 
