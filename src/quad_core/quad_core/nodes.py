@@ -1,13 +1,15 @@
-"""The ``main()`` every node of the suite shares."""
+"""The ``main()`` every node of the suite shares, and taking messages without the executor."""
 
 from __future__ import annotations
 
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import rclpy
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
+from rclpy.subscription import Subscription
 
 from quad_core.config import ConfigError
 
@@ -37,3 +39,11 @@ def run(make_node: Callable[[], Node], name: str, args: list[str] | None = None)
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def take_all(sub: Subscription) -> Iterator[tuple[Any, dict[str, Any]]]:
+    """(message, message info) of every message already delivered to ``sub``, taken without
+    the executor: a batch at once, or in an order the executor would not keep."""
+    with sub.handle:
+        while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+            yield taken

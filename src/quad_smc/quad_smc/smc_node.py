@@ -10,7 +10,6 @@ a timer at the control rate on the node's clock.
 from __future__ import annotations
 
 import sys
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,14 +17,13 @@ from geometry_msgs.msg import PoseStamped, QuaternionStamped, WrenchStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from rclpy.subscription import Subscription
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from quad_core import messages as m
 from quad_core.config import spec
-from quad_core.nodes import run
+from quad_core.nodes import run, take_all
 from quad_core.params import declare
 from quad_core.rotation import quat_from_euler
 from quad_core.scenario import load_sections
@@ -140,9 +138,9 @@ class SmcNode(Node):
         # latest once, instead of computing stale commands one by one. Then apply every pose
         # already delivered: the simulator sends a step's pose before its IMU sample, and this
         # keeps that order whichever ready subscription the executor would serve first.
-        for queued in _take_all(self._imu_sub):
+        for queued, _ in take_all(self._imu_sub):
             t = self._take_imu(queued) or t
-        for pose in _take_all(self._pose_sub):
+        for pose, _ in take_all(self._pose_sub):
             self._on_pose(pose)
         self._control(t)
 
@@ -236,13 +234,6 @@ class SmcNode(Node):
             if path.poses:
                 path.header = path.poses[-1].header
                 pub.publish(path)
-
-
-def _take_all(sub: Subscription) -> Iterator:
-    """The messages already delivered to ``sub``, taken without the executor."""
-    with sub.handle:
-        while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
-            yield taken[0]
 
 
 def _truth_state(msg: Odometry) -> tuple[float, VehicleState]:

@@ -40,6 +40,7 @@ from rclpy.qos import (
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
+from quad_core.nodes import take_all
 from quad_tools.bag.metadata import qos_dict
 from quad_tools.bag.reader import message_class
 from quad_tools.bag.writer import BagWriter
@@ -175,11 +176,9 @@ class Recorder(Node):
         """Write every queued message, in the order received across topics."""
         taken = []
         for topic, sub in self._subscriptions_by_topic.items():
-            with sub.handle:
-                while (msg := sub.handle.take_message(sub.msg_type, True)) is not None:
-                    data, info = msg
-                    taken.append((info.get('received_timestamp') or time.time_ns(), topic,
-                                  data, info))
+            for data, info in take_all(sub):
+                taken.append((info.get('received_timestamp') or time.time_ns(), topic, data,
+                              info))
         taken.sort(key=lambda item: item[0])
         for received, topic, data, info in taken:
             self.writer.write(topic, data, received, info.get('source_timestamp') or received,
