@@ -46,8 +46,19 @@ def executable(spec: NodeSpec) -> list[str]:
     return [str(Path(get_package_prefix(spec.package)) / 'lib' / spec.package / spec.executable)]
 
 
+def node_env() -> dict[str, str]:
+    """The environment of the suite's processes: this one's, on a domain of its own (unless
+    set) with discovery kept on this machine."""
+    env = dict(os.environ)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 200 + 1))
+    return env
+
+
 def start_node(spec: NodeSpec, out: Path, env: dict[str, str]) -> subprocess.Popen:
     """Start one node with its params file ``out/params`` and its log in ``out/logs``."""
+    for folder in ('params', 'logs'):
+        (out / folder).mkdir(parents=True, exist_ok=True)
     params = out / 'params' / f'{spec.name}.yaml'
     params.write_text(yaml.safe_dump(params_file(spec), sort_keys=False))
     log = open(out / 'logs' / f'{spec.name}.log', 'w')  # noqa: SIM115 (closed with the process)
@@ -74,11 +85,7 @@ def stop_nodes(procs: dict[str, subprocess.Popen]) -> dict[str, int | None]:
 def fly(scenario: Scenario, scenario_file: Path, out: Path,
         progress: Callable[[float], None] | None = None, lockstep: bool = True) -> Flight:
     """Run the suite until the simulator exits; the bag is ``out/bag``."""
-    for folder in ('params', 'logs'):
-        (out / folder).mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ)
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    env.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 200 + 1))
+    env = node_env()
     procs: dict[str, subprocess.Popen] = {}
     start, outcome = time.monotonic(), 'interrupted'
     try:

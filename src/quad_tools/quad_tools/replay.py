@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import os
 import sys
 import time
@@ -32,10 +33,11 @@ import yaml
 
 from quad_core import messages as m
 from quad_core.config import ConfigError
+from quad_smc.smc_node import SmcParams
 from quad_tools import plots, report
-from quad_tools.bag import NotABagError, read_messages
-from quad_tools.bag.reader import iter_raw
-from quad_tools.fly import start_node, stop_nodes
+from quad_tools.bag import NotABagError
+from quad_tools.bag.reader import iter_raw, message_class
+from quad_tools.fly import node_env, start_node, stop_nodes
 from quad_tools.wiring import TRUTH, NodeSpec
 
 MOTOR_TOPIC = '/quad_smc/motor_command'
@@ -87,33 +89,42 @@ def node_params(bag: Path, scenario: str | None) -> dict[str, Any]:
 
 def input_topics(params: dict[str, Any]) -> dict[str, str]:
     """Topic → role ('pose', 'imu', 'truth') of what the controller subscribes to."""
-    if params.get('state_source', 'estimator') == 'ground_truth':
+    p = {**{f.name: f.default for f in dataclasses.fields(SmcParams)}, **params}
+    if p['state_source'] == 'ground_truth':
         return {TRUTH: 'truth'}
-    topics = {params.get('pose_topic', '/vrpn_mocap/quad/pose'): 'pose',
-              params.get('imu_topic', '/quad_sim/imu'): 'imu'}
-    if params.get('initialize_from_truth'):
+    topics = {p['pose_topic']: 'pose', p['imu_topic']: 'imu'}
+    if p['initialize_from_truth']:
         topics[TRUTH] = 'truth'
     return topics
 
 
 def load_flight(bag: Path, params: dict[str, Any]) -> Flight:
-    """The replay steps and the recorded commands (by stamp) of a bag."""
+    """The replay steps and the recorded commands (by stamp) of a bag, in one pass over it."""
+    from rclpy.serialization import deserialize_message
+
     inputs = input_topics(params)
     trigger = 'truth' if 'imu' not in inputs.values() else 'imu'
+    raw, recorded = [], {}
+    for channel, schema, msg in iter_raw(bag, [*inputs, MOTOR_TOPIC]):
+        if schema is None:
+            raise NotABagError(f'{channel.topic}: channel without a schema, type unknown')
+        decoded = None  # only what needs a stamp or values is deserialized
+        if channel.topic == MOTOR_TOPIC or inputs[channel.topic] == trigger:
+            decoded = deserialize_message(msg.data, message_class(schema.name))
+        if channel.topic == MOTOR_TOPIC:
+            recorded[m.stamp_ns(decoded.header.stamp)] = np.asarray(decoded.effort, dtype=float)
+        else:
+            stamp = 0 if decoded is None else m.stamp_ns(decoded.header.stamp)
+            raw.append((msg.publish_time, msg.log_time, channel.topic, bytes(msg.data), stamp))
     # In send order (the publishers' clock): the order the controller got them in. The
     # recorder's receive order can swap a relayed pose and the next IMU sample.
-    raw = sorted(((msg.publish_time, msg.log_time, channel.topic, msg.data)
-                  for channel, _, msg in iter_raw(bag, inputs)), key=lambda item: item[:2])
-    stamps = {(b.topic, b.log_time_ns): m.stamp_ns(b.message.header.stamp) for b in
-              read_messages(bag, [t for t, role in inputs.items() if role == trigger])}
+    raw.sort(key=lambda item: item[:2])
     steps, pending = [], []
-    for sent_ns, log_ns, topic, data in raw:
-        pending.append((topic, bytes(data)))
+    for sent_ns, _, topic, data, stamp in raw:
+        pending.append((topic, data))
         if inputs[topic] == trigger:
-            steps.append(Step(sent_ns, pending, stamps[(topic, log_ns)]))
+            steps.append(Step(sent_ns, pending, stamp))
             pending = []
-    recorded = {m.stamp_ns(b.message.header.stamp): np.asarray(b.message.effort, dtype=float)
-                for b in read_messages(bag, [MOTOR_TOPIC])}
     if not steps:
         raise NotABagError(f'{bag}: no {trigger} messages on {", ".join(inputs)} to replay')
     return Flight(steps, recorded, params, inputs)
@@ -210,11 +221,7 @@ class Replayer:
 
 def replay(flight: Flight, out: Path, rate: float, progress=None) -> dict[int, np.ndarray]:
     """Run a fresh smc_node on the flight's inputs; its commands by stamp."""
-    for folder in ('params', 'logs'):
-        (out / folder).mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ)
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    env.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 200 + 1))
+    env = node_env()
     # The replaying node lives in this process: it must join the same domain as the node.
     os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
     params = {**flight.params, 'trigger': 'sample', 'use_sim_time': True}
