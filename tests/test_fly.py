@@ -128,6 +128,20 @@ def test_replay_reproduces_the_recorded_commands_and_shows_a_change(tmp_path):
     assert not result['same'] and result['differing_steps'] > 1000
 
 
+def test_replay_refuses_bad_input_naming_it(tmp_path, capsys):
+    bag = tmp_path / 'bag'
+    bag.mkdir()
+    out = str(tmp_path / 'out')
+    assert cli.main(['replay', str(bag), '--out', out]) == 2  # no params beside, no --scenario
+    assert 'give --scenario' in capsys.readouterr().err
+    assert cli.main(['replay', str(bag), '--out', out, '--rate', '-1']) == 2
+    assert '--rate' in capsys.readouterr().err
+    path = scenario_file(tmp_path, 'any')
+    assert cli.main(['replay', str(bag), '--out', out, '--scenario', str(path)]) == 2
+    assert str(bag) in capsys.readouterr().err  # not a bag
+    assert not (tmp_path / 'out').exists()
+
+
 def test_bag_reads_independently_with_the_recorded_counts(tmp_path):
     out = tmp_path / 'fly'
     assert cli.main(['fly', str(scenario_file(tmp_path, 'bagged')), '--out', str(out)]) == 0
