@@ -32,7 +32,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from quad_core import messages as m
-from quad_tools.fly import fly
+from quad_tools.fly import fly, node_env
 from quad_tools.scenario import load_scenario
 
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -95,8 +95,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.pong:
         return pong_main()
-    os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 100))
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.update(node_env())
     rate = ping_pong(args.pings, dict(os.environ))
     print(f'bare rclpy ping-pong: {rate:.0f} round trips/s = {rate * PERIOD_S:.2f}x real time '
           f'for a 500 Hz lockstep loop', flush=True)

@@ -44,6 +44,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 from quad_core import messages as m
 from quad_core.vicon_stream import ViconObject, encode
+from quad_tools.fly import node_env
 
 TOPIC = '/vrpn_mocap/quad/pose'
 BARE_RELAY = r'''
@@ -233,9 +234,8 @@ def _read_counts(proc: subprocess.Popen, counts: list) -> None:
 
 
 def udp_part(args: argparse.Namespace) -> None:
-    domain = 100 + os.getpid() % 100
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    env.pop('ROS_LOCALHOST_ONLY', None)
+    env = node_env()
+    domain = int(env['ROS_DOMAIN_ID'])
     os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     probe = Probe(domain)
     results = {}

@@ -37,7 +37,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Imu, JointState
 
 from quad_core import messages as m
-from quad_tools.fly import executable
+from quad_tools.fly import executable, node_env
 from quad_tools.wiring import NodeSpec, params_file
 
 PERIOD_S = 1e-3
@@ -165,8 +165,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.echo:
         return echo_main()
-    os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 100))
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.update(node_env())
     env = dict(os.environ)
     rclpy.init()
     driver = Driver()

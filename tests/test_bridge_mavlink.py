@@ -5,7 +5,6 @@ what the bridge forwards, signed, and checks it. A bad key file fails the node a
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 import os
@@ -33,17 +32,13 @@ PEER = ROOT / 'src/quad_mocap_bridge/test/mavlink_peer.py'
 BRIDGE = 'quad_mocap_bridge'
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 F32 = 1e-6
-_domains = itertools.count()
 pytestmark = pytest.mark.filterwarnings('ignore:module .sre_:DeprecationWarning')
 
 
 @pytest.fixture
-def env() -> dict[str, str]:
-    domain = 1 + (os.getpid() * 17 + 50 + next(_domains)) % 100
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PYTHONUNBUFFERED='1')
-    env.pop('ROS_LOCALHOST_ONLY', None)
-    return env
+def env(ros_env: dict[str, str]) -> dict[str, str]:
+    """Environment for the child processes: this test's domain, loopback only (conftest)."""
+    return ros_env
 
 
 def start_bridge(env: dict[str, str], **values: object) -> subprocess.Popen:

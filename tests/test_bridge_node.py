@@ -122,17 +122,14 @@ def _on_diagnostics(probe: Probe, msg: DiagnosticArray) -> None:
 
 
 @pytest.fixture
-def domain() -> int:
-    return 1 + (os.getpid() * 13 + next(_domains)) % 100
+def env(ros_env: dict[str, str]) -> dict[str, str]:
+    """Environment for the child processes: this test's domain, loopback only (conftest)."""
+    return ros_env
 
 
 @pytest.fixture
-def env(domain: int) -> dict[str, str]:
-    """Environment for the child processes: this test's domain, loopback only."""
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PYTHONUNBUFFERED='1')
-    env.pop('ROS_LOCALHOST_ONLY', None)
-    return env
+def domain(env: dict[str, str]) -> int:
+    return int(env['ROS_DOMAIN_ID'])
 
 
 @pytest.fixture

@@ -34,10 +34,9 @@ SCENARIO = {
 
 
 @pytest.fixture(autouse=True)
-def isolated(monkeypatch):
+def isolated(monkeypatch, ros_env):
+    """The project's config and a ROS domain of this test's own (conftest), loopback only."""
     monkeypatch.setenv('QUAD_CONFIG_DIR', os.environ.get('QUAD_CONFIG_DIR', str(CONFIG)))
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(150 + os.getpid() % 50))
 
 
 def scenario_file(folder: Path, name: str, **changes) -> Path:

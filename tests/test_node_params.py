@@ -7,7 +7,6 @@ parameter, and an accepted one is applied.
 
 from __future__ import annotations
 
-import os
 import subprocess
 import time
 from collections.abc import Iterator
@@ -28,10 +27,9 @@ SCENARIO = {'airframe': 'paper_table1', 'controller': 'paper_robust', 'duration_
 
 
 @pytest.fixture
-def env(monkeypatch) -> dict[str, str]:
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(100 + os.getpid() % 50))
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    return dict(os.environ)
+def env(ros_env: dict[str, str]) -> dict[str, str]:
+    """This test's domain, loopback only, set in this process too (conftest)."""
+    return ros_env
 
 
 @pytest.fixture

@@ -6,7 +6,6 @@ Each test runs on a ROS domain of its own, loopback only. The bags are checked w
 
 from __future__ import annotations
 
-import itertools
 import json
 import os
 import re
@@ -74,18 +73,6 @@ POSE, IMU = PREFIX + '/pose', PREFIX + '/imu'
 BOTH = f'[{POSE}, {IMU}]'
 # rosbags' message parser (lark) imports sre_parse.
 pytestmark = pytest.mark.filterwarnings('ignore:module .sre_:DeprecationWarning')
-_domains = itertools.count()
-
-
-@pytest.fixture
-def ros_env() -> dict[str, str]:
-    """Environment for the child processes: a domain of this test's own, loopback only."""
-    domain = 120 + (os.getpid() * 7 + next(_domains)) % 100
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PYTHONUNBUFFERED='1')
-    env.pop('ROS_LOCALHOST_ONLY', None)
-    return env
-
 
 def start_publisher(tmp_path: Path, env: dict[str, str], n: int, rate: float):
     script = tmp_path / 'publisher.py'
