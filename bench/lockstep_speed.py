@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -80,7 +81,7 @@ def ping_pong(count: int, env: dict[str, str]) -> float:
                 executor.spin_once(timeout_sec=1.0)
         return count / (time.perf_counter() - start)
     finally:
-        pong.terminate()
+        pong.send_signal(signal.SIGINT)  # as the suite stops its nodes
         pong.wait(10)
         executor.shutdown()
         node.destroy_node()

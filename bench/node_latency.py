@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -139,7 +140,7 @@ def measure(driver: Driver, command: list[str], env: dict[str, str], seconds: fl
         driver.run(1.0)  # warm-up: discovery settled, kernels loaded
         return driver.run(seconds)
     finally:
-        proc.terminate()
+        proc.send_signal(signal.SIGINT)  # as the suite's nodes are stopped
         proc.wait(10)
         # Let the graph forget it before the next node comes up.
         end = time.monotonic() + 1.0
