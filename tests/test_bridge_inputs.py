@@ -110,6 +110,7 @@ def test_udp_bodies_gaps_bad_refused_occluded_and_captured(tmp_path, env, probe,
 
 def _replay_csv(tmp_path, env, probe, csv: Path) -> tuple[list, list, dict]:
     # At recorded timing: a burst overflows the subscriber's SensorDataQoS history (depth 5).
+    probe.diagnostics.clear()  # a previous replay's 'done' must not end this one's wait
     bridge = start_bridge(env, *params(body='quad', source='replay', diagnostics_period_s=0.1,
                                        **{'replay.path': str(csv), 'replay.rate_factor': 1.0,
                                           'replay.wait_subscribers': 1,
