@@ -172,6 +172,28 @@ def test_replayed_csv_and_the_same_data_over_udp_publish_the_same_poses(tmp_path
         == csv_counts == ('1', '1')
 
 
+def test_replay_publishes_every_body_from_the_start_and_waits_for_each(tmp_path, env, probe):
+    bridge = start_bridge(env, *params(body='quad', source='replay', diagnostics_period_s=0.1,
+                                       **{'replay.path': str(DATA / 'nexus_segments.csv'),
+                                          'replay.wait_subscribers': 1}))
+    quad = listen(probe, 'quad')
+    try:
+        # The file's other body has its publisher before its first pose, so a subscriber can match.
+        assert probe.spin_until(lambda: probe.node.count_publishers('/vrpn_mocap/lid/pose') > 0,
+                                10.0), 'no publisher for lid'
+        assert probe.spin_until(lambda: last_status(probe, 'replay'), 10.0)
+        probe.spin_until(lambda: False, 1.0)
+        # quad has its subscriber, lid none yet: nothing is sent.
+        assert last_status(probe, 'replay')['frames_sent'] == '0' and not quad
+        listen(probe, 'lid')
+        assert probe.spin_until(lambda: last_status(probe, 'replay').get('done') == 'True', 10.0)
+        code, err = stop(bridge)
+    finally:
+        kill(bridge)
+    assert code == 0, err
+    assert last_status(probe, 'replay')['frames_sent'] == '20'
+
+
 def test_replay_at_recorded_timing_looped_and_a_bad_file_refused(tmp_path, env, probe):
     csv = DATA / 'euroc_vicon0.csv'  # 11 poses over 55 ms
     bridge = start_bridge(env, *params(body='vicon0', source='replay',

@@ -133,6 +133,8 @@ class ReplayInput:
         log.info(f'replaying {rec.path} ({rec.format}): {len(rec.frames)} frames of '
                  f'{", ".join(rec.bodies)}, rate factor {cfg.rate_factor:g}'
                  f'{", looped" if cfg.loop else ""}')
+        # Every body's publisher from the start, so that subscribers match before its first pose.
+        self._pubs = [node.track(body).pub for body in (node.cfg.body, *rec.bodies)]
         self.frames_sent = self.poses_sent = self.poses_accepted = self.gaps_sent = 0
         self.loops, self.done = 0, False
         self._schedule = None
@@ -163,8 +165,7 @@ class ReplayInput:
         now = clock.now().nanoseconds
         if clock.ros_time_is_active and now == 0:
             return False  # simulation time has not started
-        pub = self.node.track(self.node.cfg.body).pub
-        if pub.get_subscription_count() < self.config.wait_subscribers:
+        if min(p.get_subscription_count() for p in self._pubs) < self.config.wait_subscribers:
             return False
         if self._matched is None:
             self._matched = time.monotonic()

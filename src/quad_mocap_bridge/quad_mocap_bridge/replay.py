@@ -37,8 +37,8 @@ class ReplayConfig:
     #: A bag's PoseStamped topics to replay; empty: its /vrpn_mocap/<body>/pose topics (or
     #: every PoseStamped topic if it has none).
     topics: tuple[str, ...] = spec(())
-    #: Start once the configured body's pose topic has this many subscribers (best-effort
-    #: poses sent before a subscriber matched are lost to it).
+    #: Start once each replayed body's pose topic (and the configured body's) has this many
+    #: subscribers (best-effort poses sent before a subscriber matched are lost to it).
     wait_subscribers: int = spec(0, low=0, high=100)
     #: Then wait this long more (discovery finishes on the subscriber's side a little later).
     start_delay_s: float = spec(0.0, low=0.0, high=60.0, unit='s')
