@@ -383,9 +383,6 @@ def open_connection(config: MavlinkConfig) -> Any:
         return mavutil.mavlink_connection(config.url, baud=config.baud,
                                           source_system=config.system_id,
                                           source_component=config.component_id)
-    except ModuleNotFoundError as exc:  # pyserial is not among the pinned requirements
-        raise ConfigError(f'url: {config.url}: a serial link needs the module {exc.name!r} '
-                          f'(pip install pyserial; it is not in the pinned requirements)') from exc
     except OSError as exc:
         raise ConfigError(f'url: cannot open {config.url}: {exc}') from exc
 
