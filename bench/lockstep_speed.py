@@ -28,34 +28,21 @@ import time
 from pathlib import Path
 
 import rclpy
+from _common import RELIABLE, serve_echo
 from nav_msgs.msg import Odometry
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from quad_core import messages as m
 from quad_tools.fly import fly, node_env
 from quad_tools.scenario import load_scenario
 
-RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 PERIOD_S = 1 / 500
 ZERO, IDENTITY = [0.0] * 3, [1.0, 0.0, 0.0, 0.0]
 
 
 def pong_main() -> None:
-    rclpy.init()
-    node = rclpy.create_node('bare_pong')
-    pub = node.create_publisher(JointState, '/pong', RELIABLE)
-
-    def answer(msg: Odometry) -> None:
-        reply = JointState(effort=[0.0] * 4)
-        reply.header.stamp = msg.header.stamp
-        pub.publish(reply)
-
-    node.create_subscription(Odometry, '/ping', answer, RELIABLE)
-    try:
-        rclpy.spin(node)
-    except KeyboardInterrupt:
-        pass
+    serve_echo('bare_pong', Odometry, '/ping', RELIABLE, '/pong',
+               lambda: JointState(effort=[0.0] * 4))
 
 
 def ping_pong(count: int, env: dict[str, str]) -> float:

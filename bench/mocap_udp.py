@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+from _common import host_load
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rclpy.context import Context
@@ -85,11 +86,6 @@ def _parser() -> argparse.ArgumentParser:
                              'relay can take)')
     parser.add_argument('--frames', type=int, default=20000, help='replay: frames in the file')
     return parser
-
-
-def host_load() -> str:
-    """The 1-minute load average against the core count: other work skews every timing."""
-    return f'load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores'
 
 
 def free_port() -> int:

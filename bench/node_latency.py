@@ -33,8 +33,9 @@ from pathlib import Path
 import numpy as np
 import rclpy
 import yaml
+from _common import RELIABLE, serve_echo
 from geometry_msgs.msg import PoseStamped
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Imu, JointState
 
 from quad_core import messages as m
@@ -43,7 +44,6 @@ from quad_tools.wiring import NodeSpec, params_file
 
 PERIOD_S = 1e-3
 POSE_EVERY = 10
-RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 SCENARIO = {
     'airframe': 'paper_table1', 'controller': 'paper_robust', 'duration_s': 3600.0,
     'control_rate_hz': 1000.0, 'plant_step_s': 0.001,
@@ -54,21 +54,10 @@ SCENARIO = {
 
 def echo_main() -> None:
     """The bare echo node: each IMU sample answered at once with its stamp."""
-    rclpy.init()
-    node = rclpy.create_node('bare_echo')
-    pub = node.create_publisher(JointState, '/quad_smc/motor_command', RELIABLE)
-
-    def answer(msg: Imu) -> None:
-        reply = JointState(name=['rotor_1', 'rotor_2', 'rotor_3', 'rotor_4'],
-                           effort=[0.0] * 4, velocity=[0.0] * 4)
-        reply.header.stamp = msg.header.stamp
-        pub.publish(reply)
-
-    node.create_subscription(Imu, '/quad_sim/imu', answer, qos_profile_sensor_data)
-    try:
-        rclpy.spin(node)
-    except KeyboardInterrupt:
-        pass
+    serve_echo('bare_echo', Imu, '/quad_sim/imu', qos_profile_sensor_data,
+               '/quad_smc/motor_command',
+               lambda: JointState(name=['rotor_1', 'rotor_2', 'rotor_3', 'rotor_4'],
+                                  effort=[0.0] * 4, velocity=[0.0] * 4))
 
 
 class Driver:

@@ -24,7 +24,6 @@ import argparse
 import cProfile
 import dataclasses
 import io
-import os
 import pstats
 import sys
 import time
@@ -32,6 +31,7 @@ from collections.abc import Callable
 
 import numba
 import numpy as np
+from _common import host_load
 from numba import njit
 
 from quad_core.airframe import Airframe
@@ -95,11 +95,6 @@ def timed_flights(setup: Setup, airframes: list[Airframe], repeats: int,
         wall = time.perf_counter() - start
         best = min(best, (wall, (time.process_time() - cpu) / wall))
     return best[0], best[1], metrics
-
-
-def host_load() -> str:
-    """The 1-minute load average against the core count: other work skews every timing."""
-    return f'load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores'
 
 
 def flight(scenario: Scenario, **changes: object) -> Setup:
