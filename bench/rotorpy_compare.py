@@ -28,7 +28,6 @@ import argparse
 import copy
 import dataclasses
 import math
-import os
 import sys
 import time
 import warnings
@@ -37,6 +36,7 @@ from importlib import metadata
 from types import ModuleType
 
 import numpy as np
+from _common import host_load
 
 from quad_core.airframe import Airframe, load_airframe
 from quad_sim.scenario import TrueParams
@@ -283,7 +283,7 @@ def main() -> int:
     args = _parser().parse_args()
     sys.stdout.reconfigure(line_buffering=True)
     circle = Circle(args.radius, args.period, args.altitude)
-    print(f'{_versions()}; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores')
+    print(f'{_versions()}; {host_load()}')
     print(f'circle: radius {circle.radius_m:g} m, {circle.period_s:g} s per lap '
           f'({circle.radius_m * circle.omega:.3g} m/s), z = {circle.altitude_m:g} m, yaw 0, '
           f'{args.duration:g} s simulated, started on the circle at speed')
