@@ -23,8 +23,9 @@ from quad_mocap_bridge.replay import span_ns
 
 DATA = Path(__file__).resolve().parents[1] / 'src' / 'quad_mocap_bridge' / 'test' / 'data'
 pytestmark = pytest.mark.filterwarnings('ignore:module .sre_:DeprecationWarning')
-# The bridge tests' fixtures: a ROS domain per test, its environment, and the probe node.
-domain, env, body, probe = tb.domain, tb.env, tb.body, tb.probe
+# The bridge tests' fixtures: the test's ROS domain, a body name and the probe node (its
+# environment, env, is conftest's).
+domain, body, probe = tb.domain, tb.body, tb.probe
 
 
 def free_port() -> int:

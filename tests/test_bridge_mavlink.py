@@ -35,12 +35,6 @@ F32 = 1e-6
 pytestmark = pytest.mark.filterwarnings('ignore:module .sre_:DeprecationWarning')
 
 
-@pytest.fixture
-def env(ros_env: dict[str, str]) -> dict[str, str]:
-    """Environment for the child processes: this test's domain, loopback only (conftest)."""
-    return ros_env
-
-
 def start_bridge(env: dict[str, str], **values: object) -> subprocess.Popen:
     args = [a for k, v in values.items() for a in ('-p', f'{k}:={v}')]
     return subprocess.Popen([sys.executable, '-m', 'quad_mocap_bridge.bridge_node',

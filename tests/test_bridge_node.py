@@ -122,13 +122,8 @@ def _on_diagnostics(probe: Probe, msg: DiagnosticArray) -> None:
 
 
 @pytest.fixture
-def env(ros_env: dict[str, str]) -> dict[str, str]:
-    """Environment for the child processes: this test's domain, loopback only (conftest)."""
-    return ros_env
-
-
-@pytest.fixture
 def domain(env: dict[str, str]) -> int:
+    """This test's domain (``env``, from conftest)."""
     return int(env['ROS_DOMAIN_ID'])
 
 

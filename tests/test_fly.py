@@ -34,7 +34,7 @@ SCENARIO = {
 
 
 @pytest.fixture(autouse=True)
-def isolated(monkeypatch, ros_env):
+def isolated(monkeypatch, env):
     """The project's config and a ROS domain of this test's own (conftest), loopback only."""
     monkeypatch.setenv('QUAD_CONFIG_DIR', os.environ.get('QUAD_CONFIG_DIR', str(CONFIG)))
 

@@ -27,12 +27,6 @@ SCENARIO = {'airframe': 'paper_table1', 'controller': 'paper_robust', 'duration_
 
 
 @pytest.fixture
-def env(ros_env: dict[str, str]) -> dict[str, str]:
-    """This test's domain, loopback only, set in this process too (conftest)."""
-    return ros_env
-
-
-@pytest.fixture
 def node(env) -> Iterator[rclpy.node.Node]:
     context = rclpy.Context()
     rclpy.init(context=context)

@@ -126,11 +126,11 @@ def clean_shm() -> None:
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
-def test_records_every_message_and_closes_on_signal(tmp_path, ros_env, sig):
+def test_records_every_message_and_closes_on_signal(tmp_path, env, sig):
     n = 150
     bag = tmp_path / 'run'
-    recorder = start_recorder(bag, ros_env)
-    publisher = start_publisher(tmp_path, ros_env, n, rate=300.0)
+    recorder = start_recorder(bag, env)
+    publisher = start_publisher(tmp_path, env, n, rate=300.0)
     pub_out = finish(publisher, timeout=20.0)
     assert publisher.returncode == 0 and f'published {n}' in pub_out, pub_out
     time.sleep(0.3)
@@ -155,10 +155,10 @@ def test_records_every_message_and_closes_on_signal(tmp_path, ros_env, sig):
     assert all(0 < sent <= received < sent + 10**9 for sent, received in stamps)
 
 
-def test_killed_recorder_leaves_a_readable_bag(tmp_path, ros_env):
+def test_killed_recorder_leaves_a_readable_bag(tmp_path, env):
     bag = tmp_path / 'killed'
-    recorder = start_recorder(bag, ros_env, BOTH, 'flush_interval_s:=0.2')
-    publisher = start_publisher(tmp_path, ros_env, 100_000, rate=250.0)
+    recorder = start_recorder(bag, env, BOTH, 'flush_interval_s:=0.2')
+    publisher = start_publisher(tmp_path, env, 100_000, rate=250.0)
     try:
         deadline, flushed = time.monotonic() + 15.0, 0
         while flushed < 200:
@@ -190,9 +190,9 @@ def test_killed_recorder_leaves_a_readable_bag(tmp_path, ros_env):
     shutil.rmtree(bag)
 
 
-def test_topic_without_publisher_times_out(tmp_path, ros_env):
+def test_topic_without_publisher_times_out(tmp_path, env):
     start = time.monotonic()
-    recorder = start_recorder(tmp_path / 'none', ros_env, f'[{PREFIX}/nobody]',
+    recorder = start_recorder(tmp_path / 'none', env, f'[{PREFIX}/nobody]',
                               'discovery_timeout_s:=1.0')
     out = finish(recorder)
     assert recorder.returncode == 1, out
@@ -200,13 +200,13 @@ def test_topic_without_publisher_times_out(tmp_path, ros_env):
     assert time.monotonic() - start < 10.0
 
 
-def test_bad_parameters_exit_2(tmp_path, ros_env):
-    recorder = start_recorder(tmp_path / 'x', ros_env, '[]')
+def test_bad_parameters_exit_2(tmp_path, env):
+    recorder = start_recorder(tmp_path / 'x', env, '[]')
     out = finish(recorder)
     assert recorder.returncode == 2 and 'topics' in out, out
     (tmp_path / 'full').mkdir()
     (tmp_path / 'full' / 'keep').write_text('data')
-    recorder = start_recorder(tmp_path / 'full', ros_env)
+    recorder = start_recorder(tmp_path / 'full', env)
     out = finish(recorder)
     assert recorder.returncode == 2 and 'exists' in out, out
 

@@ -46,15 +46,18 @@ def executable(spec: NodeSpec) -> list[str]:
     return [str(Path(get_package_prefix(spec.package)) / 'lib' / spec.package / spec.executable)]
 
 
+#: The ROS domains a run picks its own from, as ROS 2 advises: from 102 on, DDS ports fall in
+#: Linux's ephemeral range, where a socket another program was given can take the port a
+#: participant needs.
+DOMAINS = range(1, 102)
+
+
 def node_env() -> dict[str, str]:
     """The environment of the suite's processes: this one's, on a domain of its own (unless
-    set) with discovery kept on this machine.
-
-    The domain is 1 to 101, as ROS 2 advises: from 102 on, DDS ports fall in Linux's ephemeral
-    range, where a socket another program was given can take the port a participant needs."""
+    set) with discovery kept on this machine."""
     env = dict(os.environ)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    env.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 101 + 1))
+    env.setdefault('ROS_DOMAIN_ID', str(DOMAINS[os.getpid() % len(DOMAINS)]))
     return env
 
 
