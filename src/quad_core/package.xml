@@ -9,6 +9,9 @@
 
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- rosbags (pip, requirements/docker.txt) reads bags; these are its apt dependencies. -->
+  <exec_depend>python3-lz4</exec_depend>
+  <exec_depend>python3-ruamel.yaml</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
