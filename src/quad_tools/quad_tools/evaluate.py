@@ -1,18 +1,27 @@
-"""``./quad eval BAG``: the headless runner's report, timeseries and plots of a recorded flight.
+"""``./quad eval BAG``: a recorded flight's report, timeseries and plots, or an estimate's APE/RPE.
 
-Any rosbag2 bag with the configured topics works: ours, or ``ros2 bag record``'s on a real vehicle.
-The bag becomes a ``runner.Recording`` sampled at the reference's header stamps (one per control
-step), so the metrics, report, timeseries and plots are the runner's own:
+Bags are read through ``rosbags`` (:mod:`quad_tools.bag.any_bag`): rosbag2 MCAP or sqlite3, ROS 1,
+with or without ``metadata.yaml``, and cut ones up to the cut (said on stderr and in the report).
+Two reports:
 
-- pose (``Odometry`` or ``PoseStamped``): the latest pose stamped at or before each reference
-  stamp (zero-order hold); a bare pose gets velocity and Euler rates by finite differences;
-- motor command, wrench, attitude setpoint, sliding surfaces: the message with exactly that
-  stamp, else NaN (a missing topic leaves NaN columns).
+- **flight** (the controller's reference ``/quad_smc/reference`` is the reference): the bag
+  becomes a ``runner.Recording`` sampled at the reference's header stamps (one per control
+  step), so the metrics, report, timeseries and plots are the runner's own:
+
+  - pose (Odometry, PoseStamped, PoseWithCovarianceStamped, TransformStamped or a tf topic):
+    the latest pose stamped at or before each reference stamp (zero-order hold); all but
+    Odometry get velocity and Euler rates by finite differences;
+  - motor command, wrench, attitude setpoint, sliding surfaces: the message with exactly that
+    stamp, else NaN (a missing topic leaves NaN columns);
+
+- **trajectory** (another reference topic, or ``--reference-file``): the pose topic as an
+  estimate against a ground truth, with evo's APE and RPE (:mod:`quad_tools.trajectory_eval`).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 from collections.abc import Callable, Iterable
@@ -21,15 +30,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.exceptions import McapError
 
 from quad_core import messages as m
 from quad_core.config import ConfigError
+from quad_core.pose_files import POSE_TYPES, PoseCollector, PoseFileError, deserialize
 from quad_core.rotation import euler_from_quat
 from quad_core.types import ReferenceSample
 from quad_tools import plots, report
-from quad_tools.bag import NotABagError, Truncation, read_messages
-from quad_tools.bag.reader import iter_raw
+from quad_tools.bag import NotABagError, Truncation
+from quad_tools.bag.any_bag import BagReadError, open_bag
 from quad_tools.metrics import BatchMetrics
 from quad_tools.runner import Recording, Setup, prepare_file
 
@@ -83,6 +92,17 @@ class Series:
 
 
 @dataclass
+class BagSeries:
+    """What ``read_series`` found in a bag."""
+
+    series: dict[str, Series]
+    cuts: list[Truncation]
+    notes: list[str]
+    #: Topic → type of every topic with messages.
+    found: dict[str, str]
+
+
+@dataclass
 class Evaluation:
     """What ``evaluate_bag`` found: report.json's content, the recording, and notes for stderr."""
 
@@ -99,11 +119,6 @@ def _euler(q: Any) -> tuple[float, float, float]:
 
 def _xyz(v: Any) -> list[float]:
     return [v.x, v.y, v.z]
-
-
-def _pose(msg: Any) -> list[float]:
-    """Position and Euler angles."""
-    return [*_xyz(msg.pose.position), *_euler(msg.pose.orientation)]
 
 
 def _reference(msg: Any) -> list[float]:
@@ -133,9 +148,11 @@ def _surfaces(msg: Any) -> list[float]:
     return _by_name(msg.name, msg.position, SURFACES)
 
 
-#: Per role: accepted message type → row converter.
-CONVERTERS: dict[str, dict[str, Callable[[Any], list[float]]]] = {
-    'pose': {ODOMETRY: lambda msg: list(m.from_odometry(msg)[1]), POSE_STAMPED: _pose},
+#: Per role: accepted message type → row converter. Poses other than Odometry are gathered by
+#: a PoseCollector (they may be tf transforms, several per message).
+CONVERTERS: dict[str, dict[str, Callable[[Any], list[float]] | None]] = {
+    'pose': {ODOMETRY: lambda msg: list(m.from_odometry(msg)[1]),
+             **{t: None for t in POSE_TYPES[1:]}},
     'reference': {POSE_STAMPED: _reference},
     'motor': {JOINT_STATE: _motor},
     'wrench': {'geometry_msgs/msg/WrenchStamped': _wrench},
@@ -150,54 +167,75 @@ COMMAND_WIDTHS = {'motor': 8, 'wrench': 4, 'attitude_setpoint': 3, 'surfaces': 6
 
 # --- reading the bag -----------------------------------------------------------------------------
 
-def read_series(bag: str | Path, topics: Topics = Topics()
-                ) -> tuple[dict[str, Series], list[Truncation], list[str]]:
-    """Each role's series (roles without messages left out), the truncations, and notes."""
+def read_series(bag: str | Path, topics: Topics = Topics(),
+                pose_frames: tuple[str, str] = ('', '')) -> BagSeries:
+    """Each role's series (roles without messages left out), the cuts, notes, and the topics.
+
+    ``pose_frames``: the parent and child frame of a TransformStamped or tf pose topic.
+    """
     roles = topics.roles()
     if len(roles) < len(topics.__dataclass_fields__):
         raise EvalError(f'{bag}: one topic configured for two streams: {topics}')
-    cuts: list[Truncation] = []
     raw: dict[str, tuple[str, list[int], list[list[float]]]] = {}
     notes: list[str] = []
     try:
-        for topic, type_name, _, msg in read_messages(bag, roles, on_truncated=cuts.append):
-            role = roles[topic]
-            convert = CONVERTERS[role].get(type_name)
-            if convert is None:
-                _wrong_type(bag, topic, role, type_name, notes)
-                continue
-            entry = raw.setdefault(role, (type_name, [], []))
-            entry[1].append(m.stamp_ns(msg.header.stamp))
-            entry[2].append(convert(msg))
-    except (NotABagError, McapError, OSError, ImportError, AttributeError) as exc:
+        with open_bag(bag) as opened:
+            found = opened.topics()
+            wanted = [c for c in opened.reader.connections if c.topic in roles
+                      and _accepted(bag, c.topic, roles[c.topic], c.msgtype, notes)]
+            pose_type = found.get(topics.pose, ODOMETRY)
+            collector = None if pose_type == ODOMETRY else PoseCollector(
+                topics.pose, pose_type, *pose_frames, str(bag))
+            for connection, _, data in opened.reader.messages(connections=wanted):
+                msg = deserialize(opened.reader, data, connection.msgtype)
+                role = roles[connection.topic]
+                if role == 'pose' and collector is not None:
+                    collector.add(msg)
+                    continue
+                entry = raw.setdefault(role, (connection.msgtype, [], []))
+                entry[1].append(m.stamp_ns(msg.header.stamp))
+                entry[2].append(CONVERTERS[role][connection.msgtype](msg))
+            cuts = opened.cuts
+    except (NotABagError, BagReadError, OSError, ImportError, AttributeError) as exc:
         raise EvalError(f'{bag}: unreadable bag: {exc}') from exc
+    except PoseFileError as exc:
+        raise EvalError(str(exc)) from exc
     series = {role: Series(t, np.array(s, dtype=np.int64), np.array(r, dtype=float))
               for role, (t, s, r) in raw.items()}
-    return series, cuts, notes
+    if collector is not None:
+        poses = _collected(collector)
+        if len(poses.stamps):
+            series['pose'] = poses
+    return BagSeries(series, cuts, notes, found)
 
 
-def _wrong_type(bag: str | Path, topic: str, role: str, type_name: str,
-                notes: list[str]) -> None:
+def _collected(collector: PoseCollector) -> Series:
+    """Position and Euler angles of the poses gathered, in bag order."""
+    try:
+        poses = collector.result()
+    except PoseFileError as exc:
+        raise EvalError(str(exc)) from exc
+    euler = np.array([euler_from_quat(*q) for q in poses.quaternion]).reshape(-1, 3)
+    return Series(collector.type, poses.t_ns, np.column_stack([poses.position, euler]))
+
+
+def _accepted(bag: str | Path, topic: str, role: str, type_name: str,
+              notes: list[str]) -> bool:
+    """Whether a role's topic has a type it takes (required roles raise, others note)."""
+    if type_name in CONVERTERS[role]:
+        return True
     accepted = ' or '.join(CONVERTERS[role])
     message = f'{bag}: topic {topic} is {type_name}, expected {accepted}'
     if role in REQUIRED:
         raise EvalError(message)
-    if not any(message in n for n in notes):
-        notes.append(f'warning: {message}; its columns are left NaN')
+    notes.append(f'warning: {message}; its columns are left NaN')
+    return False
 
 
-def bag_topics(bag: str | Path) -> list[str]:
-    """The topics that have messages in the readable part of the bag."""
-    try:
-        return sorted({c.topic for c, _, _ in iter_raw(bag, on_truncated=lambda _: None)})
-    except (NotABagError, McapError, OSError):
-        return []
-
-
-def _require(bag: str | Path, series: dict[str, Series], topics: Topics) -> None:
+def _require(bag: str | Path, read: BagSeries, topics: Topics) -> None:
     for role in REQUIRED:
-        if role not in series:
-            found = ', '.join(bag_topics(bag)) or 'none'
+        if role not in read.series:
+            found = ', '.join(sorted(read.found)) or 'none'
             raise EvalError(f'{bag}: no messages on the {role} topic {getattr(topics, role)} '
                             f'(required; topics with messages: {found})')
 
@@ -280,24 +318,44 @@ def build_recording(series: dict[str, Series]) -> tuple[Recording, np.ndarray, l
     return rec, stamps, notes
 
 
-def load_recording(bag: str | Path, topics: Topics = Topics()
+def cut_notes(cuts: list[Truncation]) -> list[str]:
+    """The stderr warning of each cut file."""
+    return [f'warning: {cut}; evaluating what is readable' for cut in cuts]
+
+
+def cut_report(cuts: list[Truncation]) -> list[dict[str, Any]]:
+    """report.json's ``truncated`` entries: where each cut file stops and what was kept."""
+    return [{'file': str(c.path), 'file_bytes': c.file_bytes, 'whole_records_bytes':
+             c.valid_bytes, 'reason': c.reason, 'data_complete': c.data_complete,
+             'cut_chunk': None if c.chunk is None else dataclasses.asdict(c.chunk)}
+            for c in cuts]
+
+
+def load_recording(bag: str | Path, topics: Topics = Topics(),
+                   pose_frames: tuple[str, str] = ('', '')
                    ) -> tuple[Recording, np.ndarray, list[str]]:
     """A bag as a Recording (see the module docstring), its stamps (ns), and notes for stderr.
 
     Raises ``EvalError`` if the bag is unreadable or a required topic has no messages.
     """
-    series, cuts, notes = read_series(bag, topics)
-    notes += [f'warning: {cut}; evaluating what is readable' for cut in cuts]
-    _require(bag, series, topics)
+    rec, stamps, notes, _ = _load(bag, topics, pose_frames)
+    return rec, stamps, notes
+
+
+def _load(bag: str | Path, topics: Topics, pose_frames: tuple[str, str]
+          ) -> tuple[Recording, np.ndarray, list[str], list[Truncation]]:
+    read = read_series(bag, topics, pose_frames)
+    notes = read.notes + cut_notes(read.cuts)
+    _require(bag, read, topics)
     for role in CONVERTERS:
         topic = getattr(topics, role)
-        if role not in series and not any(f' {topic} ' in n for n in notes):
+        if role not in read.series and not any(f' {topic} ' in n for n in notes):
             notes.append(f'note: no messages on {topic}; its columns are NaN')
     try:
-        rec, stamps, more = build_recording(series)
+        rec, stamps, more = build_recording(read.series)
     except EvalError as exc:
         raise EvalError(f'{bag}: {topics.reference}, {topics.pose}: {exc}') from exc
-    return rec, stamps, notes + [f'note: {n}' for n in more]
+    return rec, stamps, notes + [f'note: {n}' for n in more], read.cuts
 
 
 # --- metrics and report --------------------------------------------------------------------------
@@ -347,14 +405,18 @@ def bag_name(bag: str | Path) -> str:
 
 
 def evaluate_bag(bag: str | Path, scenario: str | None = None, settle_s: float | None = None,
-                 topics: Topics = Topics()) -> Evaluation:
+                 topics: Topics = Topics(), pose_frames: tuple[str, str] = ('', '')
+                 ) -> Evaluation:
     """Evaluate a bag, optionally against the scenario it flew (gains, impulses, settle)."""
     setup, path, notes = prepare_file(scenario) if scenario else (None, None, [])
-    rec, stamps, more = load_recording(bag, topics)
+    rec, stamps, more, cuts = _load(bag, topics, pose_frames)
     duration = duration_s(stamps)
     settle = _settle(settle_s, setup, duration)
     name = path.stem if path else bag_name(bag)
-    return Evaluation(build_eval_report(rec, name, duration, settle, setup), rec, notes + more)
+    result = build_eval_report(rec, name, duration, settle, setup)
+    if cuts:
+        result['truncated'] = cut_report(cuts)
+    return Evaluation(result, rec, notes + more)
 
 
 def write_evaluation(ev: Evaluation, out: Path) -> None:

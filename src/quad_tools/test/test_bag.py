@@ -7,12 +7,15 @@ import shutil
 import warnings
 from pathlib import Path
 
+import lz4.frame
+import numpy as np
 import pytest
 import yaml
+import zstandard
 from ament_index_python.packages import get_package_share_directory
 from geometry_msgs.msg import PoseStamped
 from mcap.reader import make_reader
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import StreamReader
 from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
@@ -268,36 +271,57 @@ def test_flushed_messages_survive_without_close(tmp_path):
     assert len(msgs) == flushed and len(cuts) == 1 and not cuts[0].data_complete
 
 
-def chunk_ends(path: Path) -> list[tuple[int, int]]:
-    """(end offset, message count) of each chunk, from the complete file's chunk index."""
+def chunks(path: Path) -> list[tuple[int, int, list[int]]]:
+    """(start offset, end offset, the file offsets where each of its messages ends) of each
+    chunk, from the complete file's chunk index and the chunks' own record layout."""
     with open(path, 'rb') as f:
         indexes = make_reader(f).get_summary().chunk_indexes
         out = []
         for ci in indexes:
             f.seek(ci.chunk_start_offset)
             chunk = next(iter(StreamReader(f, skip_magic=True, emit_chunks=True).records))
-            count = sum(type(r).__name__ == 'Message' for r in breakup_chunk(chunk))
-            out.append((ci.chunk_start_offset + ci.chunk_length, count))
+            data = _decompressed(chunk)
+            start = ci.chunk_start_offset + 9 + 32 + len(chunk.compression) + 8
+            out.append((ci.chunk_start_offset, ci.chunk_start_offset + ci.chunk_length,
+                        [start + end for end in _message_ends(data)]))
     return out
 
 
+def _decompressed(chunk) -> bytes:
+    if chunk.compression == 'zstd':
+        return zstandard.decompress(chunk.data, chunk.uncompressed_size)
+    return lz4.frame.decompress(chunk.data) if chunk.compression == 'lz4' else chunk.data
+
+
+def _message_ends(data: bytes) -> list[int]:
+    """Offsets in a chunk's records where each message record ends."""
+    ends, at = [], 0
+    while at < len(data):
+        end = at + 9 + int.from_bytes(data[at + 1:at + 9], 'little')
+        if data[at] == 0x05:
+            ends.append(end)
+        at = end
+    return ends
+
+
 def cut_points(path: Path) -> list[tuple[int, int, bool]]:
-    """(cut offset, messages before it, data complete) for cuts of several kinds."""
-    ends = chunk_ends(path)
-    assert len(ends) >= 4
-    total = sum(c for _, c in ends)
+    """(cut offset, complete messages before it, data complete) for cuts of several kinds."""
+    layout = chunks(path)
+    assert len(layout) >= 4
+    ends = [e for _, _, message_ends in layout for e in message_ends]
     size = path.stat().st_size
     with open(path, 'rb') as f:
         header_end = 8 + 9 + int.from_bytes(f.read(18)[9:17], 'little')
-    before = [sum(c for _, c in ends[:k]) for k in range(len(ends) + 1)]
-    return [
-        (header_end + 3, 0, False),                                # nothing but the header
-        (ends[1][0] - 40, before[1], False),                       # inside the second chunk
-        (ends[2][0], before[3], False),                            # right after a chunk
-        (ends[2][0] + 5, before[3], False),                        # inside its message index
-        ((ends[-2][0] + ends[-1][0]) // 2, before[-2], False),     # inside the last chunk
-        (size - 10, total, True),                                  # inside the footer
+    offsets = [
+        header_end + 3,                                  # nothing but the header
+        layout[1][1] - 40,                               # inside the second chunk
+        layout[2][1],                                    # right after a chunk
+        layout[2][1] + 5,                                # inside its message index
+        (layout[-1][0] + layout[-1][1]) // 2,            # inside the last chunk
+        layout[-1][0] + 20,                              # inside the last chunk's header
     ]
+    cuts = [(o, sum(e <= o for e in ends), False) for o in offsets]
+    return cuts + [(size - 10, len(ends), True)]          # inside the footer
 
 
 def truncated_copy(src: Path, dst: Path, offset: int) -> Path:
@@ -361,7 +385,7 @@ def test_reads_and_repairs_a_bag_written_by_rosbags(tmp_path):
 
 def test_cli_repair(bag, tmp_path, capsys):
     path, _ = bag
-    copy = truncated_copy(path, tmp_path / 'killed', chunk_ends(mcap_file(path))[2][0] + 5)
+    copy = truncated_copy(path, tmp_path / 'killed', chunks(mcap_file(path))[2][1] + 5)
     assert main_bag(['repair', str(copy)]) == 0
     out = capsys.readouterr().out
     assert 'truncated' in out and 'metadata.yaml' in out and '/odom' in out
@@ -378,3 +402,91 @@ def test_cli_rejects_what_is_not_a_bag(tmp_path, capsys):
     assert 'no *.mcap file' in err and 'bad magic' in err
     with pytest.raises(NotABagError):
         list(read_messages(tmp_path / 'junk'))
+
+
+# --- a cut inside a compressed chunk -----------------------------------------------------------
+
+def foreign_mcap(folder: Path, compression: str, n: int = 2500) -> tuple[Path, list[int]]:
+    """A ``ros2 bag record``-style MCAP (no metadata.yaml) whose messages all sit in one
+    compressed chunk, as a large chunk size gives; returns the file and the log times."""
+    from mcap.writer import CompressionType
+    from mcap.writer import Writer as McapWriter
+
+    from quad_tools.bag.metadata import TopicRecord
+    from quad_tools.bag.schema import message_definition
+    from quad_tools.bag.writer import channel_metadata
+
+    folder.mkdir()
+    path = folder / f'{folder.name}_0.mcap'
+    rng = np.random.default_rng(0)
+    times = []
+    with open(path, 'wb') as f:
+        writer = McapWriter(f, chunk_size=64 * 1024 * 1024,
+                            compression=CompressionType[compression.upper()])
+        writer.start('ros2', 'ros2 bag record (test)')
+        ids = {}
+        for topic in ('/imu', '/pose'):
+            encoding, data = message_definition(TOPICS[topic])
+            schema = writer.register_schema(TOPICS[topic], encoding, data)
+            ids[topic] = writer.register_channel(topic, 'cdr', schema, channel_metadata(
+                TopicRecord(topic, TOPICS[topic], [RELIABLE])))
+        for i in range(n):
+            topic = '/imu' if i % 4 else '/pose'
+            msg = sample(topic, i)
+            if topic == '/imu':  # noise, so that the chunk does not compress to nothing
+                msg.angular_velocity.x, msg.angular_velocity.y = rng.normal(size=2).tolist()
+            t = T0 + i * 2_000_000
+            writer.add_message(ids[topic], t, serialize_message(msg), t)
+            times.append(t)
+        writer.finish()
+    return path, times
+
+
+def decodable_messages(path: Path, cut: int) -> int:
+    """How many messages of the file's one chunk lie wholly in what its data decodes to when
+    the file is cut at ``cut``: the messages' end offsets in the whole chunk, against a
+    streaming decompression (the library's own) of the compressed bytes before the cut."""
+    ((start, _, _),) = chunks(path)
+    with open(path, 'rb') as f:
+        f.seek(start)
+        chunk = next(iter(StreamReader(f, skip_magic=True, emit_chunks=True).records))
+    data_at = start + 9 + 32 + len(chunk.compression) + 8
+    before = chunk.data[:max(0, cut - data_at)]
+    if chunk.compression == 'zstd':
+        decoded = zstandard.ZstdDecompressor().decompressobj().decompress(before)
+    else:
+        decoded = lz4.frame.LZ4FrameDecompressor().decompress(before)
+    return sum(end <= len(decoded) for end in _message_ends(_decompressed(chunk)))
+
+
+@pytest.mark.parametrize('compression', ['zstd', 'lz4'])
+def test_a_cut_compressed_chunk_keeps_every_complete_message(tmp_path, compression, capsys):
+    path, times = foreign_mcap(tmp_path / 'robot', compression)
+    ((start, end, _),) = chunks(path)
+    kept_before = -1
+    for fraction in (0.05, 0.3, 0.55, 0.8, 0.99):
+        offset = start + int((end - start) * fraction)
+        expected = decodable_messages(path, offset)
+        cut = tmp_path / f'cut_{fraction}'
+        shutil.copytree(path.parent, cut)
+        (cut / path.name).rename(cut / f'{cut.name}_0.mcap')
+        with open(cut / f'{cut.name}_0.mcap', 'r+b') as f:
+            f.truncate(offset)
+        cuts = []
+        msgs = list(read_messages(cut, on_truncated=cuts.append))
+        assert [m.log_time_ns for m in msgs] == times[:expected], fraction
+        assert len(cuts) == 1 and cuts[0].chunk.compression == compression
+        assert cuts[0].chunk.messages == expected
+        assert cuts[0].chunk.last_log_time_ns == (times[expected - 1] if expected else None)
+        assert expected >= kept_before and (fraction < 0.3 or expected > 0)
+        kept_before = expected
+
+        assert main_bag(['repair', str(cut)]) == 0
+        out = capsys.readouterr().out
+        assert f'inside a {compression} chunk' in out
+        if expected:
+            assert f'kept its first {expected} messages' in out
+            assert f'kept {expected} messages, up to ' \
+                   f'{(times[expected - 1] - times[0]) / 1e9:.3f} s after the first' in out
+        assert sum(len(v) for v in rosbags_read(cut).values()) == expected
+    assert kept_before > len(times) // 2  # cut at 99 %: all but the last block or so

@@ -1,13 +1,18 @@
-"""Read rosbag2 MCAP bags (ours or ``ros2 bag record``'s), tolerating a truncated file.
+"""Stream rosbag2 MCAP files record by record (ours or ``ros2 bag record``'s), tolerating a cut.
 
 Files are streamed from the start, chunk by chunk, never through the summary, so a file cut short
-by a crash reads up to its last complete chunk; the cut is reported, not raised.
+by a crash reads up to the cut: every complete chunk, then every complete message of the chunk
+the cut falls in, decompressed as far as its data goes (none, zstd or lz4). The cut is
+reported, not raised. This is for repairing a cut file and for what only MCAP records hold (a
+message's publish time, for replay); messages are read for evaluation through ``rosbags``
+(:mod:`quad_tools.bag.any_bag`).
 """
 
 from __future__ import annotations
 
 import functools
 import importlib
+import io
 import re
 import struct
 import warnings
@@ -17,7 +22,9 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import yaml
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, McapRecord, Message, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
@@ -36,6 +43,33 @@ class TruncatedBagWarning(UserWarning):
 
 
 @dataclass(frozen=True)
+class CutChunk:
+    """What was kept of the chunk a cut falls in."""
+
+    compression: str
+    #: Complete messages kept from it, and the log time of the last one (ns; None if none).
+    messages: int
+    last_log_time_ns: int | None
+    #: The chunk's own header: its messages' time span (ns), and its uncompressed size.
+    start_time_ns: int
+    end_time_ns: int
+    declared_bytes: int
+    #: Uncompressed bytes recovered: the data before the cut, decompressed as far as it goes.
+    recovered_bytes: int
+
+    def __str__(self) -> str:
+        kind = f'{self.compression} chunk' if self.compression else 'uncompressed chunk'
+        span = (self.end_time_ns - self.start_time_ns) / 1e9
+        done = f'{self.recovered_bytes} of its {self.declared_bytes} bytes decoded'
+        if not self.messages:
+            return f'the cut is inside a {kind} of {span:.3f} s; no complete message ({done})'
+        kept = (self.last_log_time_ns - self.start_time_ns) / 1e9
+        return (f'the cut is inside a {kind}: kept its first {self.messages} messages, up to '
+                f'{kept:.3f} s of its {span:.3f} s, log time {self.last_log_time_ns} ns '
+                f'({done})')
+
+
+@dataclass(frozen=True)
 class Truncation:
     """Where and why an MCAP file stops early."""
 
@@ -46,11 +80,18 @@ class Truncation:
     reason: str
     #: True when only the summary or footer is missing (every message is there).
     data_complete: bool
+    #: The chunk the cut falls in, when it does.
+    chunk: CutChunk | None = None
 
     def __str__(self) -> str:
-        lost = 'no messages lost' if self.data_complete else 'the chunk in progress is lost'
+        if self.data_complete:
+            lost = 'no messages lost'
+        elif self.chunk is not None:
+            lost = str(self.chunk)
+        else:
+            lost = 'the record in progress is lost'
         return (f'{self.path}: truncated ({self.reason}); read {self.valid_bytes} of '
-                f'{self.file_bytes} bytes, up to the last complete record ({lost})')
+                f'{self.file_bytes} bytes in whole records ({lost})')
 
 
 class BagMessage(NamedTuple):
@@ -89,8 +130,81 @@ class McapScan:
                 reason = type(exc).__name__ + (f': {exc}' if str(exc) else '')
                 if isinstance(exc, McapError) and not str(exc):
                     reason = 'file ends inside a record'
-                self.truncation = Truncation(self.path, valid, self.path.stat().st_size,
-                                             reason, data_end)
+            else:
+                return
+        cut, kept = cut_chunk(self.path, valid) if not data_end else (None, [])
+        self.truncation = Truncation(self.path, valid, self.path.stat().st_size, reason,
+                                     data_end, cut)
+        yield from kept
+
+
+#: A chunk record's fixed fields after opcode and length: start and end time, uncompressed
+#: size, CRC, and the compression name's length.
+_CHUNK_HEAD = struct.Struct('<QQQII')
+_RECORDS = {Opcode.SCHEMA: Schema.read, Opcode.CHANNEL: Channel.read}
+
+
+def cut_chunk(path: Path, offset: int) -> tuple[CutChunk | None, list[McapRecord]]:
+    """The complete records of a chunk record that starts at ``offset`` and is cut short.
+
+    The chunk's data is decompressed as far as it goes (zstd and lz4 frames decode block by
+    block, so the output stops at the last whole block before the cut), then split into
+    records up to the first incomplete one. (None, []) when ``offset`` holds no chunk, a whole
+    one, or one cut inside its header.
+    """
+    with open(path, 'rb') as f:
+        f.seek(offset)
+        data = f.read()
+    head = 9 + _CHUNK_HEAD.size
+    if len(data) < head or data[0] != Opcode.CHUNK or \
+            9 + int.from_bytes(data[1:9], 'little') <= len(data):
+        return None, []  # not a chunk, or a whole one (a bad CRC is damage, not a cut)
+    start, end, size, _, name_length = _CHUNK_HEAD.unpack_from(data, 9)
+    body = head + name_length + 8
+    if len(data) < body:
+        return None, []
+    compression = data[head:head + name_length].decode('utf-8', 'replace')
+    length = int.from_bytes(data[body - 8:body], 'little')
+    raw = _decompress_prefix(compression, data[body:body + length])
+    records = _whole_records(raw)
+    messages = [r for r in records if isinstance(r, Message)]
+    last = messages[-1].log_time if messages else None
+    return CutChunk(compression, len(messages), last, start, end, size, len(raw)), records
+
+
+def _decompress_prefix(compression: str, data: bytes) -> bytes:
+    """As much of a cut compressed chunk as decodes."""
+    if compression == 'zstd':
+        import zstandard
+        try:
+            return zstandard.ZstdDecompressor().decompressobj().decompress(data)
+        except zstandard.ZstdError:
+            return b''
+    if compression == 'lz4':
+        import lz4.frame
+        try:
+            return lz4.frame.LZ4FrameDecompressor().decompress(data)
+        except RuntimeError:
+            return b''
+    return data if compression == '' else b''
+
+
+def _whole_records(raw: bytes) -> list[McapRecord]:
+    """The schema, channel and message records of chunk data, up to the first one cut."""
+    out: list[McapRecord] = []
+    at = 0
+    while at + 9 <= len(raw):
+        opcode, length = raw[at], int.from_bytes(raw[at + 1:at + 9], 'little')
+        end = at + 9 + length
+        if end > len(raw):
+            break
+        stream = ReadDataStream(io.BytesIO(raw[at + 9:end]))
+        if opcode == Opcode.MESSAGE:
+            out.append(Message.read(stream, length))
+        elif opcode in _RECORDS:
+            out.append(_RECORDS[opcode](stream))
+        at = end
+    return out
 
 
 def _open_chunk(chunk: Chunk) -> list[McapRecord]:

@@ -1,8 +1,10 @@
 """Rebuild a bag's ``metadata.yaml`` from its MCAP files alone, like ``ros2 bag reindex``.
 
 A file cut short by a crash (no summary, no footer) is also rewritten into a complete MCAP file
-holding every message up to its last complete chunk, so any reader (rosbag2, rosbags, mcap)
-opens it; the cut original is kept beside it as ``<file>.truncated`` unless told otherwise.
+holding every complete message up to the cut, the complete ones of the chunk it falls in
+included (uncompressed, zstd or lz4, decoded as far as its data goes), so any reader (rosbag2,
+rosbags, mcap) opens it; the report says how many were kept and up to when. The cut original
+is kept beside it as ``<file>.truncated`` unless told otherwise.
 """
 
 from __future__ import annotations
@@ -48,10 +50,13 @@ class RepairReport:
                 out.append(f'{f.record.path}: complete, {f.record.message_count} messages')
                 continue
             out.append(str(f.truncation))
+            r = f.record
+            until = (f', up to {r.duration_ns / 1e9:.3f} s after the first (log time '
+                     f'{r.starting_time_ns + r.duration_ns} ns)' if r.message_count else '')
             if f.recovered:
                 kept = f'; original kept as {f.backup.name}' if f.backup else ''
-                out.append(f'{f.record.path}: rewritten with summary and footer, '
-                           f'{f.record.message_count} messages{kept}')
+                out.append(f'{r.path}: rewritten with summary and footer: kept '
+                           f'{r.message_count} messages{until}{kept}')
         meta = self.metadata
         out.append(f'wrote {self.metadata_path}: {len(self.topics)} topics, '
                    f'{meta["message_count"]} messages, '
