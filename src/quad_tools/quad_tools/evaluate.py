@@ -21,7 +21,6 @@ Two reports:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import sys
 from collections.abc import Callable, Iterable
@@ -32,15 +31,19 @@ from typing import Any
 import numpy as np
 
 from quad_core import messages as m
+from quad_core import pose_files
 from quad_core.config import ConfigError
 from quad_core.pose_files import POSE_TYPES, PoseCollector, PoseFileError, deserialize
 from quad_core.rotation import euler_from_quat
 from quad_core.types import ReferenceSample
 from quad_tools import plots, report
+from quad_tools import trajectory_eval as te
+from quad_tools import trajectory_metrics as tm
 from quad_tools.bag import NotABagError, Truncation
-from quad_tools.bag.any_bag import BagReadError, open_bag
+from quad_tools.bag.any_bag import BagReadError, bag_name, cut_notes, cut_report, open_bag
 from quad_tools.metrics import BatchMetrics
 from quad_tools.runner import Recording, Setup, prepare_file
+from quad_tools.trajectory_eval import TrajectoryEvalError
 
 POSE_TOPIC = '/quad_sim/ground_truth'
 REFERENCE_TOPIC = '/quad_smc/reference'
@@ -318,19 +321,6 @@ def build_recording(series: dict[str, Series]) -> tuple[Recording, np.ndarray, l
     return rec, stamps, notes
 
 
-def cut_notes(cuts: list[Truncation]) -> list[str]:
-    """The stderr warning of each cut file."""
-    return [f'warning: {cut}; evaluating what is readable' for cut in cuts]
-
-
-def cut_report(cuts: list[Truncation]) -> list[dict[str, Any]]:
-    """report.json's ``truncated`` entries: where each cut file stops and what was kept."""
-    return [{'file': str(c.path), 'file_bytes': c.file_bytes, 'whole_records_bytes':
-             c.valid_bytes, 'reason': c.reason, 'data_complete': c.data_complete,
-             'cut_chunk': None if c.chunk is None else dataclasses.asdict(c.chunk)}
-            for c in cuts]
-
-
 def load_recording(bag: str | Path, topics: Topics = Topics(),
                    pose_frames: tuple[str, str] = ('', '')
                    ) -> tuple[Recording, np.ndarray, list[str]]:
@@ -398,12 +388,6 @@ def build_eval_report(rec: Recording, name: str, duration: float, settle: float,
             'disturbances': [], 'sensing': rec.sensing}
 
 
-def bag_name(bag: str | Path) -> str:
-    """The bag folder's name (a bare MCAP file's stem)."""
-    bag = Path(bag)
-    return bag.stem if bag.is_file() else bag.resolve().name
-
-
 def evaluate_bag(bag: str | Path, scenario: str | None = None, settle_s: float | None = None,
                  topics: Topics = Topics(), pose_frames: tuple[str, str] = ('', '')
                  ) -> Evaluation:
@@ -431,35 +415,98 @@ def write_evaluation(ev: Evaluation, out: Path) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``quad eval`` arguments."""
-    parser.add_argument('bag', help='rosbag2 bag folder (or an MCAP file)')
+    parser.add_argument('bag', help='bag: a rosbag2 folder (MCAP or sqlite3), an .mcap or .db3 '
+                                    'file, or ROS 1 .bag file(s) in a folder or alone')
     parser.add_argument('--out', type=Path, required=True, help='output folder (replaced)')
-    parser.add_argument('--scenario', help='the scenario flown: controller, gain check, '
-                                           'impulses, settle_s, divergence_m')
-    parser.add_argument('--settle', type=float, help='seconds before max errors count')
+    parser.add_argument('--report', choices=('auto', 'flight', 'trajectory'), default='auto',
+                        help=f'flight: the runner\'s report against the controller\'s '
+                             f'reference; trajectory: APE/RPE against a ground truth; auto: '
+                             f'flight when the reference is {REFERENCE_TOPIC}')
     parser.add_argument('--pose-topic', default=POSE_TOPIC,
-                        help='nav_msgs/Odometry or geometry_msgs/PoseStamped')
+                        help='the pose (the estimate): Odometry, PoseStamped, '
+                             'PoseWithCovarianceStamped, TransformStamped or a tf topic')
+    parser.add_argument('--pose-frames', nargs=2, metavar=('PARENT', 'CHILD'),
+                        default=('', ''), help='the transform of a tf or TransformStamped '
+                                               'pose topic')
     parser.add_argument('--reference-topic', default=REFERENCE_TOPIC,
-                        help='geometry_msgs/PoseStamped')
+                        help='the reference: the controller\'s PoseStamped, or a ground truth '
+                             'of any pose type')
+    parser.add_argument('--reference-frames', nargs=2, metavar=('PARENT', 'CHILD'),
+                        default=('', ''), help='the transform of a tf reference topic')
+    parser.add_argument('--reference-file', help='a ground-truth file instead of a topic: '
+                                                 'EuRoC, TUM or CSV')
+    parser.add_argument('--reference-format', default='auto',
+                        choices=('auto', *pose_files.FORMATS[:-1]))
+    flight = parser.add_argument_group('flight report')
+    flight.add_argument('--scenario', help='the scenario flown: controller, gain check, '
+                                           'impulses, settle_s, divergence_m')
+    flight.add_argument('--settle', type=float, help='seconds before max errors count')
+    metrics = parser.add_argument_group('trajectory report (as evo_ape / evo_rpe)')
+    metrics.add_argument('--align', choices=tm.ALIGNMENTS, default='none',
+                         help='Umeyama alignment of the estimate onto the reference')
+    metrics.add_argument('--max-diff', type=float, default=0.01,
+                         help='largest stamp difference of an associated pair, s')
+    metrics.add_argument('--offset', type=float, default=0.0,
+                         help='added to the estimate\'s stamps before association, s')
+    metrics.add_argument('--delta', type=float, default=1.0, help='the RPE delta')
+    metrics.add_argument('--delta-unit', choices=tm.DELTA_UNITS, default='frames')
+    metrics.add_argument('--all-pairs', action='store_true',
+                         help='RPE over every pair delta apart, not consecutive ones')
+
+
+def _trajectory_mode(args: argparse.Namespace) -> bool:
+    if args.report != 'auto':
+        return args.report == 'trajectory'
+    return bool(args.reference_file) or args.reference_topic != REFERENCE_TOPIC
 
 
 def main_eval(args: argparse.Namespace) -> int:
     """Run ``quad eval``; 0 on success, 2 on bad input."""
-    topics = Topics(pose=args.pose_topic, reference=args.reference_topic)
     try:
-        ev = evaluate_bag(args.bag, args.scenario, args.settle, topics)
-        for note in ev.notes:
-            print(note, file=sys.stderr)
-        report.replace_output(args.out)
-        write_evaluation(ev, args.out)
-    except (EvalError, ConfigError) as exc:
+        lines = (_main_trajectory if _trajectory_mode(args) else _main_flight)(args)
+    except (EvalError, ConfigError, TrajectoryEvalError) as exc:
         print(f'quad eval: error: {exc}', file=sys.stderr)
         return BAD_INPUT
-    r = ev.report
-    print(f"{r['scenario']} ({r['controller']}, recorded): {len(ev.recording.t)} samples, "
-          f"RMSE {_mm(r['rmse_m'])}, max error after settle {_mm(r['max_error_m'])}, "
-          f"diverged: {r['diverged']}")
-    print(f'wrote {args.out}/report.json, timeseries.csv and plots/')
+    print(lines)
     return 0
+
+
+def _main_flight(args: argparse.Namespace) -> str:
+    if args.reference_file:
+        raise EvalError('--reference-file: the flight report is against the controller\'s '
+                        'reference topic; use --report trajectory')
+    topics = Topics(pose=args.pose_topic, reference=args.reference_topic)
+    ev = evaluate_bag(args.bag, args.scenario, args.settle, topics, tuple(args.pose_frames))
+    for note in ev.notes:
+        print(note, file=sys.stderr)
+    report.replace_output(args.out)
+    write_evaluation(ev, args.out)
+    r = ev.report
+    return (f"{r['scenario']} ({r['controller']}, recorded): {len(ev.recording.t)} samples, "
+            f"RMSE {_mm(r['rmse_m'])}, max error after settle {_mm(r['max_error_m'])}, "
+            f"diverged: {r['diverged']}\nwrote {args.out}/report.json, timeseries.csv and "
+            f"plots/")
+
+
+def _main_trajectory(args: argparse.Namespace) -> str:
+    if args.scenario is not None or args.settle is not None:
+        raise EvalError('--scenario and --settle are for the flight report, not the '
+                        'trajectory report')
+    estimate = te.PoseSource(topic=args.pose_topic, frames=tuple(args.pose_frames))
+    reference = (te.PoseSource(file=args.reference_file, format=args.reference_format)
+                 if args.reference_file else
+                 te.PoseSource(topic=args.reference_topic, frames=tuple(args.reference_frames)))
+    try:
+        settings = tm.Settings(args.max_diff, args.offset, args.align, args.delta,
+                               args.delta_unit, args.all_pairs)
+    except ValueError as exc:
+        raise EvalError(f'--{exc}') from None
+    ev = te.evaluate_trajectory(args.bag, estimate, reference, settings)
+    for note in ev.notes:
+        print(note, file=sys.stderr)
+    report.replace_output(args.out)
+    te.write_evaluation(ev, args.out)
+    return f'{te.headline(ev.report)}\nwrote {args.out}/report.json, trajectory.csv and plots/'
 
 
 def _mm(value: float | None) -> str:

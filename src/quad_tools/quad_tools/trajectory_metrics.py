@@ -298,15 +298,15 @@ class Settings:
 
     def __post_init__(self) -> None:
         if self.alignment not in ALIGNMENTS:
-            raise ValueError(f'alignment: one of {", ".join(ALIGNMENTS)}, '
+            raise ValueError(f'align: one of {", ".join(ALIGNMENTS)}, '
                              f'got {self.alignment!r}')
         if self.delta_unit not in DELTA_UNITS:
-            raise ValueError(f'delta unit: one of {", ".join(DELTA_UNITS)}, '
+            raise ValueError(f'delta-unit: one of {", ".join(DELTA_UNITS)}, '
                              f'got {self.delta_unit!r}')
         if not (self.max_diff_s >= 0 and np.isfinite(self.max_diff_s)):
-            raise ValueError(f'max time difference: must be >= 0 s, got {self.max_diff_s!r}')
+            raise ValueError(f'max-diff: must be >= 0 s, got {self.max_diff_s!r}')
         if not np.isfinite(self.offset_s):
-            raise ValueError(f'time offset: must be finite, got {self.offset_s!r}')
+            raise ValueError(f'offset: must be finite, got {self.offset_s!r}')
         if not (self.delta > 0 and np.isfinite(self.delta)) or (
                 self.delta_unit == 'frames' and self.delta != int(self.delta)):
             raise ValueError(f'delta: must be a positive number (an integer of frames), '

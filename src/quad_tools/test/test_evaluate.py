@@ -364,3 +364,37 @@ def test_a_gap_on_the_pose_topic_is_noted(tmp_path):
                                   np.ones((30, 1)))
     assert not any('held' in n for n in evaluate.evaluate_bag(
         write_bag(tmp_path / 'nogap', flight_messages(n=100, optional=()))).notes)
+
+
+# --- other storage ------------------------------------------------------------------------------
+
+def test_a_sqlite3_bag_gives_the_same_report(full, tmp_path):
+    """The same flight written by rosbags into a rosbag2 sqlite3 bag, the pose as a
+    PoseWithCovarianceStamped: the report of the MCAP bag, the pose held and differentiated."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    _, mcap_bag, out = full
+    expected = json.loads((out / 'report.json').read_text())
+    types = {**TYPES, '/vrpn_mocap/quad/pose': 'geometry_msgs/msg/PoseWithCovarianceStamped'}
+    store = get_typestore(Stores.ROS2_JAZZY)
+    bag = tmp_path / 'circle_flight'
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.SQLITE3) as writer:
+        conns = {}
+        for topic, msg in flight_messages():
+            if topic == '/quad_sim/ground_truth':  # the same pose, without the twist
+                odom, msg = msg, PoseWithCovarianceStamped(header=msg.header)
+                msg.pose.pose = odom.pose.pose
+                topic = '/vrpn_mocap/quad/pose'
+            if topic not in conns:
+                conns[topic] = writer.add_connection(topic, types[topic], typestore=store)
+            stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            writer.write(conns[topic], stamp, serialize_message(msg))
+    assert any(bag.glob('*.db3'))
+    ev = evaluate.evaluate_bag(bag, topics=Topics(pose='/vrpn_mocap/quad/pose'))
+    r = json.loads(json.dumps(evaluate.report._jsonable(ev.report)))
+    assert r == expected
+    t = ev.recording.t[2:-2]
+    np.testing.assert_allclose(ev.recording.velocity[2:-2], np.column_stack(
+        [-0.5 * np.sin(0.5 * t), 0.5 * np.cos(0.5 * t), np.full(len(t), 0.1)]), atol=1e-3)

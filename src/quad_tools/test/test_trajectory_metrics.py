@@ -147,7 +147,7 @@ def test_what_cannot_be_compared_is_an_error():
                    tm.Settings(delta=20))
     with pytest.raises(ValueError, match='delta'):
         tm.Settings(delta=1.5)
-    with pytest.raises(ValueError, match='alignment'):
+    with pytest.raises(ValueError, match='align'):
         tm.Settings(alignment='umeyama')
 
 

@@ -12,6 +12,7 @@ never changed; the cuts are reported.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -152,3 +153,22 @@ def open_bag(bag: str | Path) -> Iterator[OpenedBag]:
             raise BagReadError(f'{bag}: cannot read the bag: {exc}') from exc
         stack.callback(reader.close)
         yield OpenedBag(reader, cuts)
+
+
+def bag_name(bag: str | Path) -> str:
+    """The bag folder's name (a bare file's stem)."""
+    bag = Path(bag)
+    return bag.stem if bag.is_file() else bag.resolve().name
+
+
+def cut_notes(cuts: list[Truncation]) -> list[str]:
+    """The stderr warning of each cut file."""
+    return [f'warning: {cut}; evaluating what is readable' for cut in cuts]
+
+
+def cut_report(cuts: list[Truncation]) -> list[dict[str, Any]]:
+    """report.json's ``truncated`` entries: where each cut file stops and what was kept."""
+    return [{'file': str(c.path), 'file_bytes': c.file_bytes, 'whole_records_bytes':
+             c.valid_bytes, 'reason': c.reason, 'data_complete': c.data_complete,
+             'cut_chunk': None if c.chunk is None else dataclasses.asdict(c.chunk)}
+            for c in cuts]
