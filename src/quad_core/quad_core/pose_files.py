@@ -22,7 +22,7 @@ import csv
 import dataclasses
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
 from typing import Any
@@ -69,17 +69,34 @@ class StampedPoses:
     gaps: tuple[tuple[int, int], ...] = ()
     #: Frame ids: (parent, child) when the source names them.
     frames: tuple[str, str] = ('', '')
-    notes: tuple[str, ...] = field(default=())
+    #: The file line of each sample (files only).
+    lines: tuple[int, ...] = ()
 
     def __len__(self) -> int:
         return len(self.t_ns)
+
+    def _where(self, k: int) -> str:
+        return f'{self.source}:{self.lines[k]}' if self.lines else \
+            f'{self.source}: sample {k + 1}'
+
+    def check(self) -> None:
+        """Raise unless every value is finite and every quaternion a rotation (unit norm
+        within UNIT_TOLERANCE), naming the first bad sample."""
+        finite = np.isfinite(self.position).all(axis=1) & np.isfinite(self.quaternion).all(
+            axis=1)
+        norm = np.linalg.norm(self.quaternion, axis=1)
+        bad = np.flatnonzero(~finite | ~(np.abs(norm - 1.0) <= UNIT_TOLERANCE))
+        if len(bad):
+            k = int(bad[0])
+            raise PoseFileError(f'{self._where(k)}: quaternion of norm {norm[k]:.6g} is not a '
+                                'rotation' if finite[k] else f'{self._where(k)}: not finite')
 
     def check_increasing(self) -> None:
         """Raise unless the stamps strictly increase (what a fit or an association needs)."""
         bad = np.flatnonzero(np.diff(self.t_ns) <= 0)
         if len(bad):
             k = int(bad[0])
-            raise PoseFileError(f'{self.source}: stamps must increase; sample {k + 1} at '
+            raise PoseFileError(f'{self._where(k + 1)}: stamps must increase; '
                                 f'{self.t_ns[k + 1]} ns follows {self.t_ns[k]} ns')
 
 
@@ -96,18 +113,6 @@ def _number(path: Path, line: int, column: int, text: str, what: str) -> float:
     if not math.isfinite(value):
         raise _fail(path, line, column, f'{what}: not finite: {text!r}')
     return value
-
-
-def _unit_quaternions(path: Path, lines: Sequence[int], q: np.ndarray, column: int
-                      ) -> np.ndarray:
-    """The quaternions normalized, after checking each is a rotation."""
-    norm = np.linalg.norm(q, axis=1) if len(q) else np.zeros(0)
-    bad = np.flatnonzero(np.abs(norm - 1.0) > UNIT_TOLERANCE)
-    if len(bad):
-        k = int(bad[0])
-        raise _fail(path, lines[k], column, f'quaternion of norm {norm[k]:.6g} is not a '
-                                            'rotation')
-    return q / norm[:, None] if len(q) else q.reshape(0, 4)
 
 
 def _rows(path: Path) -> list[tuple[int, list[str]]]:
@@ -135,7 +140,7 @@ def read_euroc(path: str | Path, layout: str | None = None) -> StampedPoses:
     path = Path(path)
     rows = _rows(path)
     if not rows:
-        raise _fail(path, 1, None, 'empty file; expected a EuRoC header')
+        raise _fail(path, 1, None, 'missing header row: the EuRoC header (#timestamp ...)')
     line, header = rows[0]
     names = [h.strip() for h in header]
     fmt = EUROC_LAYOUTS.get(len(names))
@@ -147,7 +152,8 @@ def read_euroc(path: str | Path, layout: str | None = None) -> StampedPoses:
     names[0] = '#timestamp [ns]' if names[0] in ('#timestamp', '#timestamp [ns]') else names[0]
     if names != expected:
         bad = next(i for i, (h, w) in enumerate(zip(names, expected)) if h != w)
-        raise _fail(path, line, bad + 1, f'expected {expected[bad]!r}, got {header[bad]!r}')
+        raise _fail(path, line, bad + 1, f'expected the header {expected[bad]!r} there, got '
+                                         f'{header[bad]!r}')
     width = len(expected)
     stamps, lines, values, gaps = [], [], [], []
     for line, row in rows[1:]:
@@ -171,9 +177,8 @@ def read_euroc(path: str | Path, layout: str | None = None) -> StampedPoses:
         return _empty(path, fmt)
     t_ns = np.array(stamps, dtype=np.int64)
     v = np.array(values, dtype=float)
-    return StampedPoses(str(path), fmt, t_ns, t_ns / 1e9, v[:, 0:3],
-                        _unit_quaternions(path, lines, v[:, 3:7], 5),
-                        v[:, 7:10] if width == 17 else None, tuple(gaps))
+    return StampedPoses(str(path), fmt, t_ns, t_ns / 1e9, v[:, 0:3], v[:, 3:7],
+                        v[:, 7:10] if width == 17 else None, tuple(gaps), lines=tuple(lines))
 
 
 # --- TUM and CSV ---------------------------------------------------------------------------------
@@ -212,9 +217,8 @@ def read_tum(path: str | Path) -> StampedPoses:
     if not stamps:
         return _empty(path, 'tum')
     v = np.array(values, dtype=float)
-    q = _unit_quaternions(path, lines, v[:, [6, 3, 4, 5]], 5)
     return StampedPoses(str(path), 'tum', np.array(stamps, dtype=np.int64),
-                        np.array(seconds), v[:, 0:3], q)
+                        np.array(seconds), v[:, 0:3], v[:, [6, 3, 4, 5]], lines=tuple(lines))
 
 
 def read_csv(path: str | Path) -> StampedPoses:
@@ -253,11 +257,11 @@ def read_csv(path: str | Path) -> StampedPoses:
     if attitude == ['yaw']:
         q = np.column_stack([np.cos(v[:, 3] / 2), np.zeros((len(v), 2)), np.sin(v[:, 3] / 2)])
     elif attitude:
-        q = _unit_quaternions(path, lines, v[:, 3:7], columns[4] + 1)
+        q = v[:, 3:7]
     else:
         q = np.tile([1.0, 0.0, 0.0, 0.0], (len(v), 1))
     t_ns = np.array(stamps, dtype=np.int64)
-    return StampedPoses(str(path), 'csv', t_ns, t_ns / 1e9, v[:, 0:3], q)
+    return StampedPoses(str(path), 'csv', t_ns, t_ns / 1e9, v[:, 0:3], q, lines=tuple(lines))
 
 
 def _integer_ns(path: Path, line: int, column: int, text: str) -> int:
@@ -337,14 +341,10 @@ class PoseCollector:
         if not self._stamps:
             return dataclasses.replace(_empty(Path(self.where), 'bag'), frames=frames)
         v = np.array(self._values, dtype=float)
-        norm = np.linalg.norm(v[:, 3:7], axis=1)
-        bad = np.flatnonzero(~(np.abs(norm - 1.0) <= UNIT_TOLERANCE))
-        if len(bad):
-            raise PoseFileError(f'{self.where}: {self.topic}: message {int(bad[0]) + 1} has a '
-                                f'quaternion of norm {norm[bad[0]]:.6g}, not a rotation')
-        return StampedPoses(self.where, 'bag', np.array(self._stamps, dtype=np.int64),
-                            np.array(self._seconds), v[:, 0:3], v[:, 3:7] / norm[:, None],
-                            v[:, 7:10] if v.shape[1] == 10 else None, frames=frames)
+        return StampedPoses(f'{self.where}: {self.topic}', 'bag',
+                            np.array(self._stamps, dtype=np.int64), np.array(self._seconds),
+                            v[:, 0:3], v[:, 3:7], v[:, 7:10] if v.shape[1] == 10 else None,
+                            frames=frames)
 
 
 def topic_type(reader: Any, topic: str, where: str) -> str:

@@ -21,7 +21,7 @@ from rclpy.clock import Clock, ClockType
 from quad_core.config import ConfigError
 from quad_mocap_bridge import sources
 from quad_mocap_bridge.capture import MAX_DATAGRAM, CaptureWriter
-from quad_mocap_bridge.replay import schedule
+from quad_mocap_bridge.replay import map_body, schedule
 from quad_mocap_bridge.vicon_receiver import ViconReceiver
 
 #: Replay: how often due frames are sent, and at most how many per tick when as fast as
@@ -119,11 +119,14 @@ class ReplayInput:
         if not cfg.path:
             raise ConfigError('replay.path: required with source replay')
         try:
-            self.recording = sources.read(cfg.path, cfg.format, cfg.up, cfg.euroc_body,
-                                          cfg.nexus_rotation, cfg.topics)
+            self.recording, renamed = map_body(sources.read(
+                cfg.path, cfg.format, cfg.up, cfg.euroc_body, cfg.nexus_rotation, cfg.topics),
+                node.cfg.body)
         except (sources.MocapFileError, ValueError) as exc:
             raise ConfigError(f'replay.path: {exc}') from exc
         log = node.get_logger()
+        if renamed:
+            log.warning(renamed)
         for note in self.recording.notes:
             log.warning(note)
         rec = self.recording

@@ -7,12 +7,16 @@ it sends:
 - a heartbeat at ``heartbeat_hz`` as an onboard controller (MAV_TYPE_ONBOARD_CONTROLLER);
 - each pose as ``VISION_POSITION_ESTIMATE`` (#102) or ``ODOMETRY`` (#331, frame
   ``MAV_FRAME_LOCAL_FRD``, child ``MAV_FRAME_BODY_FRD``), converted from ROS ENU/FLU to
-  MAVLink NED/FRD, at most ``forward_rate_hz`` on the pose stamps, stamped in µs from the pose
-  stamp;
+  MAVLink NED/FRD, at most ``forward_rate_hz`` on the pose stamps, stamped in µs in the link's
+  own time base: its clock (``now_ns``, monotonic) less the pose's age, so the stamp says when
+  the pose was captured on the clock the autopilot synchronized with;
 - the latest setpoint as ``SET_ATTITUDE_TARGET`` (#82) at ``setpoint_rate_hz`` (> 2 Hz, as
   offboard requires), while the controller keeps sending them (:class:`OffboardStream`);
-- answers to the autopilot's ``TIMESYNC`` requests, on the clock of the pose stamps, which is
-  how PX4 maps those stamps onto its own clock.
+- answers to the autopilot's ``TIMESYNC`` requests on that same clock, which is how PX4 maps
+  the pose stamps onto its own clock. A pose's capture stamp is never sent as it is: it may be
+  on another clock (simulation time) or from another epoch (a replayed file); an age outside
+  [0, ``MAX_POSE_AGE_S``] is not this clock's, so such a pose is stamped as captured when it
+  is forwarded (counted in ``pose_stamps_rebased``).
 
 Signing (MAVLink 2 only): with a key every outgoing frame is signed; with ``require_signing``
 every incoming frame that is unsigned or badly signed is rejected and counted.
@@ -51,6 +55,9 @@ MODE_TRIES = 3
 MAX_READS = 200
 #: No heartbeat from the autopilot for this long: the link is reported down.
 LINK_TIMEOUT_S = 3.0
+#: A pose older than this on the receiving clock was not captured on that clock (a replayed
+#: file's epoch): its age is unknown, and it is stamped when forwarded.
+MAX_POSE_AGE_S = 1.0
 
 
 # --- frames -------------------------------------------------------------------------------------
@@ -370,6 +377,8 @@ class LinkCounters:
     receive_errors: int = 0
     #: TIMESYNC requests of the autopilot answered (so it can map our µs stamps onto its clock).
     timesync_replies: int = 0
+    #: Poses whose age was not plausible (another clock or epoch), stamped when forwarded.
+    pose_stamps_rebased: int = 0
     send_errors: int = 0
 
     def as_dict(self) -> dict[str, int]:
@@ -398,8 +407,8 @@ class MavlinkLink:
     #: Incremented when the pose stream restarts (ODOMETRY / VISION_POSITION_ESTIMATE field).
     reset_counter: int = 0
     last_heartbeat_s: float | None = None
-    #: The clock of the pose stamps (ns), which TIMESYNC replies report.
-    clock_ns: Callable[[], int] = time.time_ns
+    #: The link's time base (ns): the forwarded poses' stamps and the TIMESYNC replies.
+    now_ns: Callable[[], int] = time.monotonic_ns
 
     def __post_init__(self) -> None:
         cfg, self.mav = self.config, mavlink2()
@@ -419,11 +428,11 @@ class MavlinkLink:
 
     @classmethod
     def open(cls, config: MavlinkConfig, now: float,
-             clock_ns: Callable[[], int] = time.time_ns) -> MavlinkLink:
+             now_ns: Callable[[], int] = time.monotonic_ns) -> MavlinkLink:
         """Check the key, then open the connection of ``config.url``."""
         if config.signing_key_file:
             load_signing_key(config.signing_key_file)
-        return cls(config, open_connection(config), now, clock_ns=clock_ns)
+        return cls(config, open_connection(config), now, now_ns=now_ns)
 
     def close(self) -> None:
         """Close the connection; the setpoint stream ends with it (see OffboardStream)."""
@@ -447,14 +456,16 @@ class MavlinkLink:
 
     # --- poses ----------------------------------------------------------------------------------
 
-    def forward_pose(self, stamp: float, position: np.ndarray, quaternion: np.ndarray) -> bool:
-        """Send a conditioned ENU/FLU pose (stamp s) if forwarding is on and it is due."""
+    def forward_pose(self, stamp: float, position: np.ndarray, quaternion: np.ndarray,
+                     age_s: float = 0.0) -> bool:
+        """Send a conditioned ENU/FLU pose if forwarding is on and it is due (on its capture
+        stamp, s); ``age_s``: how long ago it was captured, which sets its MAVLink stamp."""
         if self.config.forward == 'none':
             return False
         if not self._poses.due(stamp):
             self.counters.poses_skipped += 1
             return False
-        usec = max(0, int(round(stamp * 1e6)))
+        usec = self.pose_usec(age_s)
         p, q = enu_to_ned(position), attitude_enu_to_ned(quaternion)
         if self.config.forward == 'odometry':
             nan3 = (math.nan,) * 3
@@ -468,6 +479,13 @@ class MavlinkLink:
         sent = self._send(msg)
         self.counters.poses_sent += sent
         return sent
+
+    def pose_usec(self, age_s: float) -> int:
+        """The stamp of a pose captured ``age_s`` ago, µs on the link's clock."""
+        if not 0.0 <= age_s <= MAX_POSE_AGE_S:
+            self.counters.pose_stamps_rebased += not -MAX_POSE_AGE_S <= age_s <= 0.0
+            age_s = 0.0  # a little ahead is skew between clocks; more is another epoch
+        return max(0, (self.now_ns() - round(age_s * 1e9)) // 1000)
 
     def reset_pose_stream(self) -> None:
         """The pose track restarted (e.g. time jumped back): tell the autopilot's estimator."""
@@ -563,7 +581,7 @@ class MavlinkLink:
             self.counters.mode_refused = self.stream.refused
         elif kind == 'TIMESYNC' and msg.tc1 == 0:  # a request; the answer carries our time
             self.counters.timesync_replies += self._send(
-                self.mav.MAVLink_timesync_message(self.clock_ns(), msg.ts1))
+                self.mav.MAVLink_timesync_message(self.now_ns(), msg.ts1))
 
     def link_up(self, now: float) -> bool:
         """Whether the autopilot's heartbeat was heard in the last LINK_TIMEOUT_S."""

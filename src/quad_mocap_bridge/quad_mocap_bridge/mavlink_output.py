@@ -2,7 +2,9 @@
 
 Parameters ``mavlink.*``: the link's (:class:`~quad_mocap_bridge.mavlink_link.MavlinkConfig`)
 plus the controller's topics and the airframe. The conditioned poses of the bridge's body are
-forwarded as they are published. With ``mavlink.setpoints`` the controller's thrust
+forwarded as they are published, stamped on the link's monotonic clock with the age the node's
+clock gives them (the link's TIMESYNC answers on that clock too, so the autopilot maps the
+stamps onto its own). With ``mavlink.setpoints`` the controller's thrust
 (``/quad_smc/wrench``, force.z = F in N) and attitude setpoint (``/quad_smc/attitude_setpoint``,
 ENU/FLU quaternion), paired by their common stamp, go out as SET_ATTITUDE_TARGET with
 
@@ -63,8 +65,7 @@ class MavlinkOutput:
     def __init__(self, node: Node, cfg: LinkParams) -> None:
         self.node, self.cfg = node, cfg
         self.max_thrust_n = max_thrust_n(cfg.airframe) if cfg.setpoints else 0.0
-        self.link = MavlinkLink.open(cfg, time.monotonic(),
-                                     clock_ns=lambda: node.get_clock().now().nanoseconds)
+        self.link = MavlinkLink.open(cfg, time.monotonic())
         self.join = SetpointJoin()
         self._reported = LinkCounters()
         if cfg.setpoints:
@@ -84,7 +85,9 @@ class MavlinkOutput:
         return cls(node, cfg) if cfg.url else None
 
     def forward(self, pose: Pose) -> None:
-        self.link.forward_pose(pose.stamp, pose.position, pose.quaternion)
+        """A conditioned pose, as old as the node's clock says (its stamp's clock)."""
+        age = self.node.get_clock().now().nanoseconds * 1e-9 - pose.stamp
+        self.link.forward_pose(pose.stamp, pose.position, pose.quaternion, age)
 
     def _on_thrust(self, msg: WrenchStamped) -> None:
         self._offer(self.join.on_thrust(m.stamp_ns(msg.header.stamp), msg.wrench.force.z))

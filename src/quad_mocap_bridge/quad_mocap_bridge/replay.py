@@ -5,10 +5,15 @@ once or looped. Stamps: a file's capture time as it is; a receive time less ``la
 seconds from the start of a take added to the moment the replay started. Each loop adds one
 recording span (last − first frame, plus one median frame period) to the stamps, so they keep
 increasing and the conditioner's order check still holds.
+
+Bodies: a file whose one body is not the bridge's ``body`` (EuRoC's ``vicon0``, another
+subject name) is replayed as ``body``, and the bridge says so at start; a file of several bodies
+none of which is ``body`` is refused, naming both, since which one is meant cannot be guessed.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -54,6 +59,24 @@ class Scheduled:
     stamp_ns: int
     frame: Frame
     loop: int
+
+
+def map_body(recording: Recording, body: str) -> tuple[Recording, str | None]:
+    """The recording with its one body renamed ``body`` when it names another, and the note
+    saying so (None when nothing was renamed). ValueError for several bodies, none ``body``."""
+    bodies = recording.bodies
+    if not bodies or body in bodies:
+        return recording, None
+    if len(bodies) > 1:
+        raise ValueError(f'{recording.path}: the file has the bodies {", ".join(bodies)}, not '
+                         f'the bridge\'s body {body}; set body to the one to replay')
+    frames = tuple(dataclasses.replace(f, poses=tuple(dataclasses.replace(p, body=body)
+                                                      for p in f.poses))
+                   for f in recording.frames)
+    gaps = tuple(dataclasses.replace(g, body=body) for g in recording.gaps)
+    note = (f'{recording.path} names its body {bodies[0]}; replayed as the bridge\'s body '
+            f'{body}')
+    return dataclasses.replace(recording, frames=frames, gaps=gaps), note
 
 
 def span_ns(recording: Recording) -> int:

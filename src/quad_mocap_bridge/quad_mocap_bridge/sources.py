@@ -1,10 +1,11 @@
 """Recorded mocap files read into one typed form, for replay (pure: no ROS).
 
-Readers: Vicon Nexus CSV (``Segments`` section), OptiTrack Motive CSV, EuRoC ``vicon0/data.csv``,
-a capture of the Vicon UDP stream (:mod:`quad_mocap_bridge.capture`), and PoseStamped topics of
-a rosbag2 MCAP bag. Each gives a :class:`Recording`: frames of poses in ENU metres with unit
-quaternions (w, x, y, z), the samples lost to occlusion (empty cells) as gaps, and what the frame
-times are. A malformed file raises :class:`MocapFileError` naming the file, line and column.
+Readers: Vicon Nexus CSV (``Segments`` section), OptiTrack Motive CSV, EuRoC ``vicon0/data.csv``
+and ``state_groundtruth_estimate0/data.csv``, a capture of the Vicon UDP stream
+(:mod:`quad_mocap_bridge.capture`), and PoseStamped topics of a rosbag2 MCAP bag. Each gives a
+:class:`Recording`: frames of poses in ENU metres with unit quaternions (w, x, y, z), the
+samples lost to occlusion (empty cells) as gaps, and what the frame times are. A malformed
+file raises :class:`MocapFileError` naming the file, line and column.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from quad_core import pose_files
 from quad_core.mocap_frames import (
     angle_scale,
     length_scale,
@@ -28,7 +30,7 @@ from quad_core.mocap_frames import (
 #: What a recording's frame times are: the capture time (the pose's stamp), the time a
 #: receiver got it (stamp = t − latency), or seconds from the start of the take.
 TIME_KINDS = ('capture', 'receive', 'relative')
-FORMATS = ('nexus', 'motive', 'euroc', 'capture', 'bag')
+FORMATS = ('nexus', 'motive', 'euroc', 'euroc_groundtruth', 'capture', 'bag')
 #: How Nexus's RX, RY, RZ encode the segment's rotation.
 NEXUS_ROTATIONS = ('helical', 'euler_xyz')
 
@@ -304,36 +306,19 @@ def _motive_bodies(path: Path, header: list[tuple[int, list[str]]]) -> list[tupl
 
 # --- EuRoC ---------------------------------------------------------------------------------------
 
-EUROC_HEADER = ['#timestamp [ns]', 'p_RS_R_x [m]', 'p_RS_R_y [m]', 'p_RS_R_z [m]', 'q_RS_w []',
-                'q_RS_x []', 'q_RS_y []', 'q_RS_z []']
-
-
-def read_euroc(path: str | Path, body: str = 'vicon0', up: str = 'z') -> Recording:
-    """EuRoC MAV ``vicon0/data.csv``: ns stamps, position in m, quaternion w first."""
-    rows, path = _Rows.read(Path(path)), Path(path)
-    line, header = rows.row(0, ','.join(EUROC_HEADER))
-    if [h.strip() for h in header] != EUROC_HEADER:
-        bad = next((i for i, (h, w) in enumerate(zip(header + [''] * 8, EUROC_HEADER))
-                    if h.strip() != w), len(EUROC_HEADER))
-        raise _fail(path, line, bad + 1, f'expected the header {",".join(EUROC_HEADER)}')
-    frames, gaps = [], []
-    for line, row in rows.rows[1:]:
-        if not any(cell.strip() for cell in row):
-            continue
-        if len(row) != len(EUROC_HEADER):
-            raise _fail(path, line, min(len(row), len(EUROC_HEADER)) + 1,
-                        f'wrong column count: {len(row)}, the header has {len(EUROC_HEADER)}')
-        try:
-            ns = int(row[0])
-        except ValueError:
-            raise _fail(path, line, 1, f'timestamp: not an integer of ns: {row[0]!r}') from None
-        cells = _cells(rows, line, row, list(range(1, 8)), 8, body)
-        if cells is None:
-            gaps.append(Gap(body, ns, line))
-            continue
-        pose = BodyPose(body, *to_enu(cells[:3], cells[3:], up))
-        frames.append(Frame(ns, None, (pose,)))
-    return Recording(path, 'euroc', tuple(frames), tuple(gaps), 'capture')
+def read_euroc(path: str | Path, body: str = 'vicon0', up: str = 'z',
+               layout: str | None = None) -> Recording:
+    """EuRoC MAV ``vicon0/data.csv`` (8 columns) or ``state_groundtruth_estimate0/data.csv``
+    (17: the pose, then velocity and IMU biases, which replay leaves out): ns stamps, position
+    in m, quaternion w first. ``layout`` (``euroc``, ``euroc_groundtruth``) insists on one."""
+    try:
+        poses = pose_files.read_euroc(path, layout)
+    except pose_files.PoseFileError as exc:
+        raise MocapFileError(str(exc)) from None
+    frames = tuple(Frame(int(ns), None, (BodyPose(body, *to_enu(p, q, up)),))
+                   for ns, p, q in zip(poses.t_ns, poses.position, poses.quaternion))
+    gaps = tuple(Gap(body, ns, line) for ns, line in poses.gaps)
+    return Recording(Path(path), poses.format, frames, gaps, 'capture')
 
 
 # --- rosbag2 -------------------------------------------------------------------------------------
@@ -430,8 +415,8 @@ def read(path: str | Path, fmt: str = 'auto', up: str = '', body: str = 'vicon0'
         return read_nexus(path, up or 'z', nexus_rotation)
     if fmt == 'motive':
         return read_motive(path, up or 'y')
-    if fmt == 'euroc':
-        return read_euroc(path, body, up or 'z')
+    if fmt in ('euroc', 'euroc_groundtruth'):
+        return read_euroc(path, body, up or 'z', None if fmt == 'euroc' else fmt)
     if fmt == 'capture':
         return capture.read_capture(path, up or 'z')
     if fmt == 'bag':

@@ -8,12 +8,14 @@ With ``--key`` it signs what it sends and rejects unsigned or badly signed frame
 then hands them over as BAD_DATA, recorded too).
 
 What it sends, all from system 1, component 1: a PX4 quadrotor HEARTBEAT for each HEARTBEAT of
-the link; after the first datagram, one more and a TIMESYNC request (ts1 = 123456789), then
-two unsigned heartbeats and two signed with ``--wrong-key`` (when given), on the genuine
-stream's link id with timestamps an hour ahead; for a DO_SET_MODE command, a forged "denied"
-COMMAND_ACK in each of those two ways, then the real answer (``--ack``). On exit it prints one
-JSON document:
-``{"records": [...], "sent": {"good": n, "unsigned": n, "wrong_key": n}}``.
+the link; after the first datagram, one more and a TIMESYNC request (ts1 = its own monotonic
+clock, ns), then two unsigned heartbeats and two signed with ``--wrong-key`` (when given), on
+the genuine stream's link id with timestamps an hour ahead; for a DO_SET_MODE command, a forged
+"denied" COMMAND_ACK in each of those two ways, then the real answer (``--ack``). From the
+TIMESYNC answer it maps the link's clock onto its own as PX4 does: offset = tc1 − (ts1 + t_rx)/2
+over the round trip t_rx − ts1. On exit it prints one JSON document:
+``{"records": [...], "sent": {"good": n, "unsigned": n, "wrong_key": n},
+"timesync": {"ts1": ns, "offset_ns": link − peer, "rtt_ns": round trip} or null}``.
 """
 
 from __future__ import annotations
@@ -33,8 +35,6 @@ os.environ['MAVLINK20'] = '1'
 mavutil.set_dialect(mavutil.current_dialect)
 mav = mavutil.mavlink
 SIGNED_FLAG = 0x01
-#: The peer's "time" in its TIMESYNC request, which the answer must echo.
-TIMESYNC_TS1 = 123_456_789
 
 
 def signer(key: bytes | None, link_id: int, ahead_s: float = 0.0) -> Any:
@@ -56,7 +56,8 @@ def record(msg: Any) -> dict:
         return {'type': kind, 'reason': str(msg.reason), 't': time.monotonic()}
     fields = {k: v for k, v in msg.to_dict().items() if k != 'mavpackettype'}
     buf = msg.get_msgbuf()
-    return {'type': kind, 't': time.monotonic(), 'fields': fields,
+    now_ns = time.monotonic_ns()
+    return {'type': kind, 't': now_ns * 1e-9, 't_ns': now_ns, 'fields': fields,
             'signature_block': bool(buf[2] & SIGNED_FLAG), 'verified': msg.get_signed(),
             'link_id': msg.get_link_id(), 'version2': buf[0] == mav.PROTOCOL_MARKER_V2,
             'src': [msg.get_srcSystem(), msg.get_srcComponent()]}
@@ -79,6 +80,7 @@ class Peer:
         self.sent = {'good': 0, 'unsigned': 0, 'wrong_key': 0}
         self.records: list[dict] = []
         self.injected = False
+        self.timesync: dict | None = None
 
     def send(self, msg: Any, how: str = 'good') -> None:
         encoder = self.good if how == 'good' else self.forgers[how]
@@ -94,14 +96,19 @@ class Peer:
                                              0, 0, mav.MAV_STATE_STANDBY, 3)
 
     def on_message(self, msg: Any) -> None:
-        self.records.append(record(msg))
+        got = record(msg)
+        self.records.append(got)
         if not self.injected:
             self.injected = True
             self.send(self.heartbeat())
-            self.send(mav.MAVLink_timesync_message(0, TIMESYNC_TS1))
+            self.timesync = {'ts1': time.monotonic_ns()}
+            self.send(mav.MAVLink_timesync_message(0, self.timesync['ts1']))
             for _ in range(2):
                 self.forge(self.heartbeat())
         kind = msg.get_type()
+        if kind == 'TIMESYNC' and self.timesync and msg.ts1 == self.timesync['ts1']:
+            ts1, rx = self.timesync['ts1'], got['t_ns']
+            self.timesync.update(offset_ns=msg.tc1 - (ts1 + rx) // 2, rtt_ns=rx - ts1)
         if kind == 'HEARTBEAT':
             self.send(self.heartbeat())
         elif kind == 'COMMAND_LONG' and msg.command == mav.MAV_CMD_DO_SET_MODE:
@@ -119,7 +126,8 @@ class Peer:
                 break
             while (msg := self.conn.recv_msg()) is not None:
                 self.on_message(msg)
-        print(json.dumps({'records': self.records, 'sent': self.sent}, default=str), flush=True)
+        print(json.dumps({'records': self.records, 'sent': self.sent,
+                          'timesync': self.timesync}, default=str), flush=True)
 
 
 def main() -> None:

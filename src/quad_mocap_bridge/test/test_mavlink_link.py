@@ -247,3 +247,48 @@ def test_a_serial_link_that_cannot_open_is_a_config_error():
     url key, not a traceback."""
     with pytest.raises(ConfigError, match='url: .*/dev/quad_no_such_tty'):
         MavlinkLink.open(MavlinkConfig(url='/dev/quad_no_such_tty'), 0.0)
+
+
+class _Sink:
+    """A connection that keeps what is sent."""
+
+    def __init__(self) -> None:
+        self.sent: list = []
+        self.mav = self
+
+    def send(self, msg) -> None:
+        self.sent.append(msg)
+
+
+def test_pose_stamps_are_the_link_clock_less_the_pose_age():
+    """On an injected link clock: a live pose 30 ms old is stamped 30 ms before now; a pose of
+    another epoch (a replayed file) or another clock is stamped now and counted, never sent
+    with its own capture time; TIMESYNC answers on the same clock."""
+    clock = [5_000_000_000_123]
+    link = MavlinkLink(MavlinkConfig(url='udpout:127.0.0.1:9', forward_rate_hz=500.0), _Sink(),
+                       0.0, now_ns=lambda: clock[0])
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    assert link.forward_pose(1_700_000_000.0, np.zeros(3), q, age_s=0.03)
+    assert link.connection.sent[-1].usec == (clock[0] - 30_000_000) // 1000
+    clock[0] += 10_000_000
+    for k, age in enumerate((3.3e8, -5.0, float('nan'))):  # 2014 replayed in 2024; ahead; ?
+        assert link.forward_pose(1_400_000_000.0 + 0.01 * k, np.zeros(3), q, age_s=age)
+        assert link.connection.sent[-1].usec == clock[0] // 1000
+    assert link.counters.pose_stamps_rebased == 3
+    link.forward_pose(1_400_000_000.05, np.zeros(3), q, age_s=-0.002)  # clock skew: not counted
+    assert link.counters.pose_stamps_rebased == 3 and link.connection.sent[-1].usec == \
+        clock[0] // 1000
+    link._on_message(0.0, _Request())
+    assert (link.connection.sent[-1].tc1, link.connection.sent[-1].ts1) == (clock[0], 42)
+
+
+class _Request:
+    """The autopilot's TIMESYNC request, as pymavlink hands it over."""
+
+    tc1, ts1 = 0, 42
+
+    def get_type(self) -> str:
+        return 'TIMESYNC'
+
+    def get_srcSystem(self) -> int:  # noqa: N802 (pymavlink's name)
+        return 1

@@ -53,13 +53,15 @@ def keys(tmp_path: Path) -> tuple[str, str]:
 
 def fly(link: MavlinkLink, seconds: float, setpoints_until: float = 0.0,
         thrust: Callable[[float], float] = lambda t: 0.55,
-        rates: np.ndarray | None = None) -> tuple[list[Phase], float]:
-    """Poll the link for ``seconds``, feeding 100 Hz poses (stamps 1000 s + k × 10 ms) and,
-    until ``setpoints_until``, 100 Hz setpoints (with body rates if given); (the stream phases
-    seen, when the last setpoint was given, ms on the link's clock)."""
-    start, phases, k, last = time.monotonic(), [], 0, math.nan
+        rates: np.ndarray | None = None) -> tuple[list[Phase], float, list[int]]:
+    """Poll the link for ``seconds``, feeding 100 Hz poses (stamps 1000 s + k × 10 ms, as a
+    simulation's clock, captured as they are given) and, until ``setpoints_until``, 100 Hz
+    setpoints (with body rates if given); (the stream phases seen, when the last setpoint was
+    given, ms on the link's clock, and when each pose k was given, monotonic ns)."""
+    start, phases, k, last, given = time.monotonic(), [], 0, math.nan, []
     while (now := time.monotonic()) - start < seconds:
         while k * 0.01 <= now - start:
+            given.append(time.monotonic_ns())
             link.forward_pose(1000.0 + 0.01 * k, np.array([1.0 + 0.01 * k, 2.0, 3.0]), POSE_Q)
             if now - start < setpoints_until:
                 link.set_setpoint(now, Setpoint(SETPOINT_Q, thrust(now - start), rates))
@@ -69,11 +71,24 @@ def fly(link: MavlinkLink, seconds: float, setpoints_until: float = 0.0,
         if not phases or phases[-1] != link.stream.phase:
             phases.append(link.stream.phase)
         time.sleep(0.002)
-    return phases, last
+    return phases, last, given
 
 
 def of(records: list[dict], kind: str) -> list[dict]:
     return [r for r in records if r['type'] == kind]
+
+
+def assert_stamped_on_the_link_clock(result: dict, frames: list[dict], given: list[int],
+                                     key: str) -> None:
+    """Each pose's stamp, mapped onto the autopilot's clock through its TIMESYNC exchange,
+    lies between when the pose was given to the link and when the autopilot got it (give or
+    take half the round trip the mapping is good for): never a capture time of another clock."""
+    sync = result['timesync']
+    slack = sync['rtt_ns'] // 2 + 1000  # and the µs rounding
+    for f in frames:
+        k = round((f['fields']['y'] - 1.0) / 0.01)
+        mapped = f['fields'][key] * 1000 - sync['offset_ns']
+        assert given[k] - slack <= mapped <= f['t_ns'] + slack, (k, mapped - given[k])
 
 
 def test_signed_link_mocap_setpoints_offboard_and_forgeries_rejected(tmp_path):
@@ -84,8 +99,8 @@ def test_signed_link_mocap_setpoints_offboard_and_forgeries_rejected(tmp_path):
                            mode_request='px4_offboard', forward_rate_hz=50.0)
     link = MavlinkLink.open(config, time.monotonic())
     try:
-        phases, last_ms = fly(link, 2.2, setpoints_until=1.6,
-                              thrust=lambda t: 0.55 if t < 1.0 else 1.4)
+        phases, last_ms, given = fly(link, 2.2, setpoints_until=1.6,
+                                     thrust=lambda t: 0.55 if t < 1.0 else 1.4)
     finally:
         link.close()
     result = peer.finish()
@@ -102,11 +117,11 @@ def test_signed_link_mocap_setpoints_offboard_and_forgeries_rejected(tmp_path):
     assert np.diff([b['t'] for b in beats]) == pytest.approx([1.0, 1.0], abs=0.25)
 
     poses = of(records, 'VISION_POSITION_ESTIMATE')
-    ks = [round((p['fields']['usec'] - 1_000_000_000) / 10_000) for p in poses]
+    ks = [round((p['fields']['y'] - 1.0) / 0.01) for p in poses]
     assert len(ks) >= 100 and ks == list(range(0, 2 * len(ks), 2))  # 50 of the 100 Hz
+    assert_stamped_on_the_link_clock(result, poses, given, 'usec')
     for k, p in zip(ks, poses):
         f = p['fields']
-        assert f['usec'] == round((1000.0 + 0.01 * k) * 1e6)
         assert [f['x'], f['y'], f['z']] == pytest.approx([2.0, 1.0 + 0.01 * k, -3.0], abs=F32)
         assert [f['roll'], f['pitch'], f['yaw']] == pytest.approx(
             [0.1, -0.2, math.pi / 2 - 0.3], abs=F32)
@@ -142,8 +157,11 @@ def test_signed_link_mocap_setpoints_offboard_and_forgeries_rejected(tmp_path):
     assert c.signature_rejected == sent['unsigned'] + sent['wrong_key']
     assert c.heartbeats_received == sent['good'] - 2  # all but the ack and the TIMESYNC
     syncs = of(records, 'TIMESYNC')
-    assert len(syncs) == c.timesync_replies == 1 and syncs[0]['fields']['ts1'] == 123_456_789
-    assert abs(syncs[0]['fields']['tc1'] - time.time_ns()) < 5e9  # the link's (wall) clock
+    assert len(syncs) == c.timesync_replies == 1
+    assert syncs[0]['fields']['ts1'] == result['timesync']['ts1']  # echoed
+    # the link's clock is the monotonic one (the same on both ends here, so the offset the
+    # peer measured is within its round trip of zero)
+    assert abs(result['timesync']['offset_ns']) <= result['timesync']['rtt_ns']
     assert (c.mode_requests, c.mode_refused, c.stream_stops) == (1, 0, 1)
     assert c.setpoints_sent == len(targets) and c.poses_sent == len(poses)
     assert c.heartbeats_sent == 3 and c.receive_errors == 0 and c.unverified_accepted == 0
@@ -179,7 +197,7 @@ def test_unsigned_peer_odometry_frames_and_unverified_counted(tmp_path):
                                           forward='odometry', forward_rate_hz=25.0),
                             time.monotonic())
     try:
-        fly(link, 1.1, setpoints_until=1.1, rates=np.array([0.1, 0.2, 0.3]))
+        _, _, given = fly(link, 1.1, setpoints_until=1.1, rates=np.array([0.1, 0.2, 0.3]))
     finally:
         link.close()
     result = peer.finish()
@@ -187,10 +205,10 @@ def test_unsigned_peer_odometry_frames_and_unverified_counted(tmp_path):
     assert all(r['signature_block'] and not r['verified'] for r in records)  # the peer has no key
     odometry = of(records, 'ODOMETRY')
     assert len(odometry) >= 25
+    assert_stamped_on_the_link_clock(result, odometry, given, 'time_usec')
     expected_q = quat_from_euler(0.1, -0.2, math.pi / 2 - 0.3)
-    for k, o in enumerate(odometry):
+    for k, o in enumerate(odometry):  # 25 Hz of 100 Hz
         f = o['fields']
-        assert f['time_usec'] == round((1000.0 + 0.04 * k) * 1e6)  # 25 Hz of 100 Hz
         assert (f['frame_id'], f['child_frame_id'], f['estimator_type']) == (20, 12, 6)
         assert [f['x'], f['y'], f['z']] == pytest.approx([2.0, 1.0 + 0.04 * k, -3.0], abs=F32)
         assert f['q'] == pytest.approx(expected_q, abs=F32)

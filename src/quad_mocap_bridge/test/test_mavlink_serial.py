@@ -37,7 +37,9 @@ def test_serial_link_forwards_poses_and_hears_the_autopilot():
                                 time.monotonic())
         try:
             attitude = np.array(quat_from_euler(0.1, 0.2, 0.3))
+            before = time.monotonic_ns()
             assert link.forward_pose(1000.0, np.array([1.0, 2.0, 3.0]), attitude)
+            after = time.monotonic_ns()
             link.poll(time.monotonic())  # the first heartbeat
             frames = read_frames(autopilot, mav.MAVLink(None), 0.5)
             # The autopilot's heartbeat back over the same line.
@@ -58,7 +60,7 @@ def test_serial_link_forwards_poses_and_hears_the_autopilot():
     kinds = [f.get_type() for f in frames]
     assert kinds == ['VISION_POSITION_ESTIMATE', 'HEARTBEAT']
     pose = frames[0]
-    assert pose.usec == 1_000_000_000
+    assert before // 1000 <= pose.usec <= after // 1000  # captured now, on the link's clock
     assert [pose.x, pose.y, pose.z] == pytest.approx([2.0, 1.0, -3.0], abs=F32)  # ENU → NED
     assert [pose.roll, pose.pitch, pose.yaw] == pytest.approx([0.1, -0.2, math.pi / 2 - 0.3],
                                                             abs=F32)

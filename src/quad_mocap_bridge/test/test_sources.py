@@ -12,6 +12,7 @@ import pytest
 
 from quad_core.vicon_stream import ViconObject, encode
 from quad_mocap_bridge import capture, sources
+from quad_mocap_bridge.replay import map_body
 from quad_mocap_bridge.sources import MocapFileError
 
 DATA = Path(__file__).parent / 'data'
@@ -237,3 +238,62 @@ def test_recorder_captures_live_datagrams(tmp_path):
     thread.join()
     assert count == [3]
     assert [f.frame_number for f in sources.read(out).frames] == [1, 2, 3]
+
+
+# --- EuRoC ground truth, and whose body a file is -------------------------------------------
+
+GROUNDTRUTH_HEADER = (
+    '#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], '
+    'q_RS_z [], v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], '
+    'b_w_RS_S_x [rad s^-1], b_w_RS_S_y [rad s^-1], b_w_RS_S_z [rad s^-1], '
+    'b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], b_a_RS_S_z [m s^-2]')
+
+
+def groundtruth_file(path: Path, n: int = 6, occluded: int | None = None) -> Path:
+    """``state_groundtruth_estimate0/data.csv``: 200 Hz, 1 cm/sample in x, yawing 0.01 rad per
+    sample, velocity and biases after the pose, as EuRoC writes them (', ' separated)."""
+    rows = [GROUNDTRUTH_HEADER]
+    for k in range(n):
+        pose = [0.8 + 0.01 * k, 2.1, -0.5, *yaw_quat(0.01 * k)]
+        cells = [str(1403715273262142976 + k * 5_000_000)] + [f'{v:.9f}' for v in pose] + \
+            ['2.0', '0.0', '0.0', '-0.002', '0.021', '0.076', '-0.025', '0.136', '0.076']
+        if k == occluded:
+            cells[1:8] = [''] * 7
+        rows.append(', '.join(cells))
+    path.write_text('\n'.join(rows) + '\n')
+    return path
+
+
+def test_euroc_groundtruth_17_columns(tmp_path):
+    path = groundtruth_file(tmp_path / 'data.csv', occluded=3)
+    rec = sources.read(path)
+    assert rec.format == 'euroc_groundtruth' and rec.time_kind == 'capture'
+    assert rec.bodies == ('vicon0',) and len(rec.frames) == 5
+    assert [(g.body, g.line) for g in rec.gaps] == [('vicon0', 5)]
+    assert rec.frames[4].t_ns == 1403715273262142976 + 5 * 5_000_000  # exact, as in the file
+    np.testing.assert_allclose(rec.frames[4].poses[0].position, [0.85, 2.1, -0.5], atol=1e-12)
+    np.testing.assert_allclose(rec.frames[4].poses[0].quaternion, yaw_quat(0.05), atol=1e-9)
+    assert sources.read(path, fmt='euroc_groundtruth').format == 'euroc_groundtruth'
+    with pytest.raises(MocapFileError, match='17 columns'):
+        sources.read(EUROC, fmt='euroc_groundtruth')
+    bad = _edit(tmp_path, path, 1, 'v_RS_R_y [m s^-1]', 'v_y')
+    with pytest.raises(MocapFileError, match=r':1:10: expected the header'):
+        sources.read(bad)
+
+
+def test_a_single_body_is_replayed_as_the_bridges_and_said_so():
+    rec = sources.read(EUROC)
+    mapped, note = map_body(rec, 'quad')
+    assert mapped.bodies == ('quad',) and {g.body for g in mapped.gaps} == {'quad'}
+    assert [f.poses[0].position.tolist() for f in mapped.frames] == [
+        f.poses[0].position.tolist() for f in rec.frames]  # bit for bit
+    assert [f.t_ns for f in mapped.frames] == [f.t_ns for f in rec.frames]
+    assert 'names its body vicon0; replayed as the bridge\'s body quad' in note
+    assert map_body(rec, 'vicon0') == (rec, None)
+
+
+def test_several_bodies_none_of_them_ours_are_refused_naming_both():
+    rec = sources.read(NEXUS)
+    with pytest.raises(ValueError, match='the bodies quad, lid, not the bridge\'s body drone'):
+        map_body(rec, 'drone')
+    assert map_body(rec, 'lid') == (rec, None)  # one of them: the others keep their topics

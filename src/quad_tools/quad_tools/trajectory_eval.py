@@ -98,6 +98,10 @@ def read_poses(bag: str | Path, estimate: PoseSource, reference: PoseSource
         if len(poses) < 2:
             what = source.topic or source.file
             raise TrajectoryEvalError(f'{bag}: {what}: {len(poses)} poses; at least 2 needed')
+        try:
+            poses.check()
+        except PoseFileError as exc:
+            raise TrajectoryEvalError(str(exc)) from exc
     return est, ref, cuts
 
 
