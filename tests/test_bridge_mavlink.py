@@ -1,7 +1,9 @@
 """The bridge node's MAVLink link over real DDS and real UDP: this process publishes mocap poses
 and the controller's thrust and attitude setpoint; the bridge runs as its own process; a
 pymavlink autopilot (src/quad_mocap_bridge/test/mavlink_peer.py) in a third process receives
-what the bridge forwards, signed, and checks it. A bad key file fails the node at start."""
+what the bridge forwards, signed, and checks it, the pose stamps mapped onto its own clock
+through TIMESYNC as PX4 maps them, for live and for replayed poses. A bad key file fails the
+node at start."""
 
 from __future__ import annotations
 
@@ -32,6 +34,7 @@ PEER = ROOT / 'src/quad_mocap_bridge/test/mavlink_peer.py'
 BRIDGE = 'quad_mocap_bridge'
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 F32 = 1e-6
+LATENCY_NS = 10_000_000
 pytestmark = pytest.mark.filterwarnings('ignore:module .sre_:DeprecationWarning')
 
 
@@ -88,15 +91,23 @@ def test_bridge_forwards_mocap_and_setpoints_to_a_signed_autopilot(tmp_path, env
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.005)
 
+    captured = []  # when each pose was captured, on this machine's monotonic clock (ns)
     try:
-        deadline = time.monotonic() + 15.0
+        # only a bound for a bridge that never comes; a busy machine may take its time
+        deadline = time.monotonic() + 60.0
         while min(pub.get_subscription_count() for pub in (poses, wrench, attitude)) == 0:
-            assert time.monotonic() < deadline and bridge.poll() is None, 'no bridge'
+            assert bridge.poll() is None, bridge.communicate()
+            assert time.monotonic() < deadline, 'the bridge did not subscribe in 60 s'
             spin(0.05)
         spin(0.3)  # let the matches settle on the bridge's side too
         for k in range(150):  # 1.5 s at 100 Hz
             t = 1000.0 + 0.01 * k
-            poses.publish(m.pose_msg(t, [1.0 + 0.01 * k, 2.0, 3.0], q_pose))
+            # a live pose: stamped on the node clock 10 ms before it is sent, as a mocap
+            # system's capture stamp is
+            wall, mono = node.get_clock().now().nanoseconds, time.monotonic_ns()
+            captured.append(mono - LATENCY_NS)
+            poses.publish(m.pose_msg((wall - LATENCY_NS) * 1e-9, [1.0 + 0.01 * k, 2.0, 3.0],
+                                     q_pose))
             sp = QuaternionStamped()
             sp.header.stamp = m.to_time(t)
             o = sp.quaternion
@@ -124,9 +135,15 @@ def test_bridge_forwards_mocap_and_setpoints_to_a_signed_autopilot(tmp_path, env
     records = result['records']
     assert records and all(r['signature_block'] and r['verified'] for r in records)
 
-    forwarded = [r['fields'] for r in records if r['type'] == 'VISION_POSITION_ESTIMATE']
-    ks = [round((f['usec'] - 1_000_000_000) / 10_000) for f in forwarded]
-    assert len(ks) >= 60 and all(b - a >= 2 for a, b in zip(ks, ks[1:]))  # ≤ 50 of 100 Hz
+    frames = [r for r in records if r['type'] == 'VISION_POSITION_ESTIMATE']
+    forwarded = [r['fields'] for r in frames]
+    ks = [round((f['y'] - 1.0) / 0.01) for f in forwarded]
+    span_s = (captured[ks[-1]] - captured[ks[0]]) * 1e-9  # the poses are stamped as sent
+    assert len(ks) >= 60 and ks == sorted(set(ks)) and len(ks) <= span_s * 50 + 2  # ≤ 50 Hz
+    slack = result['timesync']['rtt_ns'] // 2 + 2_000_000  # the mapping, two clock readings
+    for k, frame in zip(ks, frames):  # the capture time, on the autopilot's clock
+        mapped = frame['fields']['usec'] * 1000 - result['timesync']['offset_ns']
+        assert captured[k] - slack <= mapped <= frame['t_ns'] + slack, (k, mapped - captured[k])
     for k, f in zip(ks, forwarded):
         assert [f['x'], f['y'], f['z']] == pytest.approx([2.0, 1.0 + 0.01 * k, -3.0], abs=F32)
         assert [f['roll'], f['pitch'], f['yaw']] == pytest.approx(
@@ -139,9 +156,9 @@ def test_bridge_forwards_mocap_and_setpoints_to_a_signed_autopilot(tmp_path, env
                for t in targets)
     modes = [r['fields'] for r in records if r['type'] == 'COMMAND_LONG']
     assert [(c['command'], c['param2']) for c in modes] == [(176, 6.0)]
-    syncs = [r['fields'] for r in records if r['type'] == 'TIMESYNC']  # on the node's clock
-    assert [s['ts1'] for s in syncs] == [123_456_789]
-    assert abs(syncs[0]['tc1'] - time.time_ns()) < 30e9
+    syncs = [r['fields'] for r in records if r['type'] == 'TIMESYNC']  # on the link's clock
+    assert [s['ts1'] for s in syncs] == [result['timesync']['ts1']]
+    assert abs(result['timesync']['offset_ns']) <= result['timesync']['rtt_ns']  # monotonic
 
     link = [s for s in statuses if s['name'] == f'{BRIDGE}: mavlink']
     assert link, statuses[-3:]
@@ -150,7 +167,7 @@ def test_bridge_forwards_mocap_and_setpoints_to_a_signed_autopilot(tmp_path, env
     assert int(last['setpoints_sent']) == len(targets)
     assert last['link_up'] == 'True' and last['phase'] == 'stopped'
     assert int(last['stream_stops']) == 1 and int(last['mode_refused']) == 0
-    assert int(last['timesync_replies']) == 1
+    assert int(last['timesync_replies']) == 1 and int(last['pose_stamps_rebased']) == 0
     assert int(last['signature_rejected']) == result['sent']['unsigned'] > 0
     assert any(s['level'] == b'\x01' and 'signature_rejected' in s['message'] for s in link)
 
@@ -169,3 +186,83 @@ def test_bad_signing_key_file_fails_the_node_naming_it(tmp_path, env):
     assert bridge.returncode == 2, err
     assert f'{key}: a signing key must be 32 raw bytes or 64 hex digits, got 10 bytes' in err
     assert 'Traceback' not in err
+
+
+def groundtruth_csv(path: Path, n: int) -> Path:
+    """A EuRoC ``state_groundtruth_estimate0/data.csv`` of 2014 (its body is vicon0): 200 Hz,
+    1 cm per sample in x, then velocity and IMU biases."""
+    head = ['#timestamp', 'p_RS_R_x [m]', 'p_RS_R_y [m]', 'p_RS_R_z [m]', 'q_RS_w []',
+            'q_RS_x []', 'q_RS_y []', 'q_RS_z []', 'v_RS_R_x [m s^-1]', 'v_RS_R_y [m s^-1]',
+            'v_RS_R_z [m s^-1]', 'b_w_RS_S_x [rad s^-1]', 'b_w_RS_S_y [rad s^-1]',
+            'b_w_RS_S_z [rad s^-1]', 'b_a_RS_S_x [m s^-2]', 'b_a_RS_S_y [m s^-2]',
+            'b_a_RS_S_z [m s^-2]']
+    rows = [', '.join(head)] + [
+        f'{1403715273262142976 + k * 5_000_000}, {1.0 + 0.01 * k:.6f}, 2.0, 1.0, 1.0, 0.0, '
+        f'0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0' for k in range(n)]
+    path.write_text('\n'.join(rows) + '\n')
+    return path
+
+
+def test_a_replayed_file_of_another_body_and_epoch_goes_out_on_the_link_clock(tmp_path, env,
+                                                                              monkeypatch):
+    """EuRoC ground truth names vicon0 and dates from 2014: the bridge replays it as its own
+    body, says so, starts once that topic has its subscriber, and the autopilot gets the poses
+    stamped when they were sent, on the clock it synchronized with; before, it got nothing
+    (no pose of the bridge's body) and the replay never started (waiting on vicon0)."""
+    key = tmp_path / 'link.key'
+    key.write_bytes(os.urandom(32))
+    peer, url = start_peer(key)
+    body, n = f'quad_{os.getpid()}', 300
+    started = time.monotonic_ns()
+    bridge = start_bridge(env, body=body, source='replay', diagnostics_period_s=0.2, **{
+        'replay.path': str(groundtruth_csv(tmp_path / 'data.csv', n)),
+        'replay.wait_subscribers': 1, 'mavlink.url': url,
+        'mavlink.signing_key_file': str(key), 'mavlink.require_signing': 'true'})
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    context = Context()
+    rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
+    node = rclpy.create_node('mavlink_replay_probe', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    received, statuses = [], {}
+    node.create_subscription(PoseStamped, f'/vrpn_mocap/{body}/pose', received.append,
+                             qos_profile_sensor_data)
+    node.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: statuses.update(
+        {s.name: {kv.key: kv.value for kv in s.values} for s in msg.status}), RELIABLE)
+    try:
+        deadline = time.monotonic() + 60.0
+        while statuses.get(f'{BRIDGE}: replay', {}).get('done') != 'True':
+            assert time.monotonic() < deadline and bridge.poll() is None, statuses
+            executor.spin_once(timeout_sec=0.05)
+        last = statuses[f'{BRIDGE}: mavlink']
+        sent_before = int(last['poses_sent'])
+        while int(statuses[f'{BRIDGE}: mavlink']['poses_sent']) == sent_before and \
+                time.monotonic() < deadline:  # one more report, after the last pose went
+            executor.spin_once(timeout_sec=0.05)
+        bridge.send_signal(signal.SIGINT)
+        _, err = bridge.communicate(timeout=10)
+        out, peer_err = peer.communicate(input='', timeout=10)
+    finally:
+        for proc in (bridge, peer):
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert bridge.returncode == 0, err
+    assert peer.returncode == 0, peer_err
+    assert f"names its body vicon0; replayed as the bridge's body {body}" in err
+    replay, link = statuses[f'{BRIDGE}: replay'], statuses[f'{BRIDGE}: mavlink']
+    assert int(replay['poses_published']) == n and received
+    assert received[0].header.stamp.sec == 1403715273  # the topic keeps the file's stamps
+    result = json.loads(out)
+    frames = [r for r in result['records'] if r['type'] == 'VISION_POSITION_ESTIMATE']
+    assert len(frames) == int(link['poses_sent']) >= n // 4 * 0.8  # 50 Hz of 200 Hz
+    assert int(link['pose_stamps_rebased']) >= len(frames)
+    slack = result['timesync']['rtt_ns'] // 2 + 2_000_000
+    for frame in frames:  # since the bridge started, and not after it reached the autopilot
+        mapped = frame['fields']['usec'] * 1000 - result['timesync']['offset_ns']
+        assert started - slack <= mapped <= frame['t_ns'] + slack, mapped - started
+    xs = [f['fields']['y'] for f in frames]  # ENU x is NED y
+    assert xs == sorted(xs) and xs[0] == pytest.approx(1.0, abs=F32)
