@@ -16,6 +16,7 @@ from quad_smc.estimator import StateEstimator
 from quad_smc.flight import FlightConfig, FlightManager, FlightState
 from quad_smc.scenario import SmcScenario
 from quad_smc.trajectory import build_trajectory
+from quad_smc.trajectory_file import ReferenceLimits
 
 
 @dataclass
@@ -41,11 +42,11 @@ class Onboard:
     def __init__(self, scenario: SmcScenario, flight: FlightConfig, use_estimator: bool,
                  initial: FlightState = FlightState.DISARMED) -> None:
         nominal = load_airframe(scenario.airframe)
-        trajectory = build_trajectory(scenario.trajectory)
+        preset = load_controller(scenario.controller)
+        trajectory = build_trajectory(scenario.trajectory, ReferenceLimits.of(nominal, preset))
         v_bar, a_bar = trajectory.bounds(scenario.duration_s)
         self.controller: Controller = build_controller(
-            load_controller(scenario.controller), nominal, scenario.uncertainty, v_bar, a_bar,
-            scenario.control_rate_hz)
+            preset, nominal, scenario.uncertainty, v_bar, a_bar, scenario.control_rate_hz)
         self.controller.reset(1)
         self.flight = FlightManager(flight, trajectory, initial)
         self.estimator = (StateEstimator(scenario.estimator, 1, nominal.gravity_m_s2)

@@ -1,4 +1,5 @@
-"""Reference trajectories: the helix of eq. (14), a hover point, and segmented missions (Fig. 10).
+"""Reference trajectories: the helix of eq. (14), a hover point, segmented missions (Fig. 10),
+and a recorded path (:mod:`quad_smc.trajectory_file`).
 
 Every trajectory gives the analytic position, velocity and acceleration the SMC of eq. (6)-(11)
 needs, vectorized over time, and the per-axis bounds v̄, ā that feed the gain condition (13).
@@ -12,13 +13,16 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import ClassVar, Protocol
+from typing import TYPE_CHECKING, ClassVar, Protocol
 
 import numpy as np
 from numpy.polynomial import polynomial as poly
 
 from quad_core.config import spec
 from quad_core.types import ReferenceSample
+
+if TYPE_CHECKING:
+    from quad_smc.trajectory_file import ReferenceLimits
 
 #: Largest velocity jump accepted at a segment junction, m/s.
 VELOCITY_TOLERANCE_M_S = 1e-6
@@ -124,7 +128,52 @@ class SegmentsConfig:
         _plan(self)
 
 
-TrajectoryConfig = HelixConfig | HoverConfig | SegmentsConfig
+@dataclass(frozen=True)
+class FileConfig:
+    """A recorded path, fitted and time-scaled to the airframe (:mod:`quad_smc.trajectory_file`).
+
+    The file is read and fitted on load, so a bad file, format or range is a config error.
+    """
+
+    KIND: ClassVar[str] = 'file'
+    #: The file (or bag), as given or under ``config/trajectories/``.
+    path: str = spec()
+    format: str = spec('auto', choices=('auto', 'euroc', 'euroc_groundtruth', 'tum', 'csv',
+                                        'bag'))
+    #: A bag's pose topic, and for a tf topic its parent and child frames.
+    topic: str = spec('')
+    parent_frame: str = spec('')
+    child_frame: str = spec('')
+    #: Fly the recording this many times slower (raised where the airframe needs it).
+    time_scale: float = spec(1.0, low=0.01, high=1000.0, unit='')
+    #: The part of the file flown, s from its first sample (end: to the end).
+    start_s: float = spec(0.0, low=0.0, high=1e6, unit='s')
+    end_s: float | None = spec(None, low=0.0, low_open=True, high=1e6, unit='s')
+    #: Added to every position of the file.
+    offset: tuple[float, ...] = spec((0.0, 0.0, 0.0), **_XYZ)
+    #: The heading: the file's (``file``) or ``yaw_rad`` (``fixed``).
+    yaw: str = spec('file', choices=('file', 'fixed'))
+    yaw_rad: float = spec(0.0, **_YAW)
+    #: The smoothing spline's cut-off: motion above it is taken for noise.
+    cutoff_hz: float = spec(2.0, low=0.01, high=100.0, unit='Hz')
+    max_speed_m_s: float = spec(5.0, low=0.0, low_open=True, high=100.0, unit='m/s')
+    max_accel_m_s2: float | None = spec(None, low=0.0, low_open=True, high=100.0, unit='m/s^2')
+    #: Shares of the controller's tilt_max_rad and of the motors' full thrust the path may use.
+    tilt_fraction: float = spec(0.8, low=0.0, low_open=True, high=1.0)
+    thrust_fraction: float = spec(0.8, low=0.0, low_open=True, high=1.0)
+
+    def __post_init__(self) -> None:
+        from quad_smc.trajectory_file import fitted
+        if self.format == 'bag' and not self.topic:
+            raise ValueError('topic: a bag needs its pose topic')
+        if self.end_s is not None and self.end_s <= self.start_s:
+            raise ValueError(f'end_s: must be after start_s ({self.start_s:g} s), '
+                             f'got {self.end_s:g}')
+        fitted(self.path, self.format, self.topic, self.parent_frame, self.child_frame,
+               self.start_s, self.end_s, self.cutoff_hz)
+
+
+TrajectoryConfig = HelixConfig | HoverConfig | SegmentsConfig | FileConfig
 
 
 # --- segment geometry ----------------------------------------------------------------------------
@@ -366,6 +415,10 @@ class Trajectory(ABC):
     def _junction_times(self, horizon: float) -> np.ndarray:
         return np.zeros(0)
 
+    def describe(self) -> dict | None:
+        """What report.json says of the reference beyond the scenario's own keys (None)."""
+        return None
+
 
 class HelixTrajectory(Trajectory):
     """Eq. (14a)-(14d)."""
@@ -448,12 +501,17 @@ class SegmentsTrajectory(Trajectory):
         return np.concatenate([inner, np.nextafter(inner, -np.inf)])
 
 
-def build_trajectory(cfg: TrajectoryConfig) -> Trajectory:
-    """The trajectory object for a parsed config."""
+def build_trajectory(cfg: TrajectoryConfig, limits: ReferenceLimits | None = None
+                     ) -> Trajectory:
+    """The trajectory object for a parsed config; a recorded path is time-scaled within
+    ``limits`` (the airframe's and controller's) when given."""
     if isinstance(cfg, HelixConfig):
         return HelixTrajectory(cfg)
     if isinstance(cfg, HoverConfig):
         return HoverTrajectory(cfg)
     if isinstance(cfg, SegmentsConfig):
         return SegmentsTrajectory(cfg)
+    if isinstance(cfg, FileConfig):
+        from quad_smc.trajectory_file import FileTrajectory
+        return FileTrajectory(cfg, limits)
     raise TypeError(f'not a trajectory config: {cfg!r}')

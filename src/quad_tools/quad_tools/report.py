@@ -71,6 +71,8 @@ def build_report(setup: Setup, name: str, summary: dict[str, Any], rec: Recordin
               # Only the SMC has an eq. (13) gain condition; null for the baselines.
               'gain_check': getattr(setup.controller, 'gain_check', None),
               'disturbances': disturbance_response(setup, rec), 'sensing': rec.sensing}
+    if (reference := setup.trajectory.describe()) is not None:  # a recorded path's fit
+        report['trajectory'] = reference
     if sc.paper is not None:
         report['paper'] = dataclasses.asdict(sc.paper)
     if monte_carlo is not None:

@@ -24,6 +24,7 @@ from quad_sim.sensors import SensorSuite
 from quad_smc.controllers import build_controller, load_controller
 from quad_smc.estimator import StateEstimator
 from quad_smc.trajectory import Trajectory, build_trajectory
+from quad_smc.trajectory_file import ReferenceLimits
 from quad_tools.metrics import BatchMetrics
 from quad_tools.scenario import Scenario, load_scenario
 
@@ -87,10 +88,11 @@ def prepare(scenario: Scenario) -> Setup:
         raise ValueError(f'plant_step_s: must be at most the motor time constant '
                          f'{nominal.propulsion.time_constant_s:g} s of {nominal.name} for a '
                          f'stable RK4 step, got {scenario.plant_step_s:g}')
-    trajectory = build_trajectory(scenario.trajectory)
+    preset = load_controller(scenario.controller)
+    trajectory = build_trajectory(scenario.trajectory, ReferenceLimits.of(nominal, preset))
     v_bar, a_bar = trajectory.bounds(scenario.duration_s)
-    controller = build_controller(load_controller(scenario.controller), nominal,
-                                  scenario.uncertainty, v_bar, a_bar, scenario.control_rate_hz)
+    controller = build_controller(preset, nominal, scenario.uncertainty, v_bar, a_bar,
+                                  scenario.control_rate_hz)
     return Setup(scenario, nominal, trajectory, controller)
 
 
