@@ -7,6 +7,7 @@ node at start."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -15,6 +16,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -23,6 +25,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, QuaternionStamped, WrenchStamped
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 from quad_core import messages as m
@@ -55,6 +58,39 @@ def start_peer(key: Path) -> tuple[subprocess.Popen, str]:
     return peer, f'udpout:127.0.0.1:{int(line.split()[1])}'
 
 
+@contextlib.contextmanager
+def probe(env: dict[str, str], name: str, *procs: subprocess.Popen
+          ) -> Iterator[tuple[Node, SingleThreadedExecutor]]:
+    """A node of this process on the test's domain; on the way out, ``procs`` still running
+    are killed."""
+    context = Context()
+    rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
+    node = rclpy.create_node(name, context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        yield node, executor
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def finish(bridge: subprocess.Popen, peer: subprocess.Popen) -> tuple[str, dict]:
+    """Stop the bridge (SIGINT) and the peer (its stdin closed): (the bridge's stderr, the
+    peer's result); both must exit 0."""
+    bridge.send_signal(signal.SIGINT)
+    _, err = bridge.communicate(timeout=10)
+    out, peer_err = peer.communicate(input='', timeout=10)
+    assert bridge.returncode == 0, err
+    assert peer.returncode == 0, peer_err
+    return err, json.loads(out)
+
+
 def test_bridge_forwards_mocap_and_setpoints_to_a_signed_autopilot(tmp_path, env,
                                                                    monkeypatch):
     key = tmp_path / 'link.key'
@@ -66,73 +102,10 @@ def test_bridge_forwards_mocap_and_setpoints_to_a_signed_autopilot(tmp_path, env
         'mavlink.require_signing': 'true', 'mavlink.setpoints': 'true',
         'mavlink.warmup_s': 0.5, 'mavlink.mode_request': 'px4_offboard'})
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    context = Context()
-    rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
-    node = rclpy.create_node('mavlink_test_source', context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    statuses: list[dict] = []
-
-    def on_diagnostics(msg: DiagnosticArray) -> None:
-        statuses.extend({'name': s.name, 'level': s.level, 'message': s.message,
-                         **{kv.key: kv.value for kv in s.values}} for s in msg.status)
-
-    node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, RELIABLE)
-    poses = node.create_publisher(PoseStamped, '/quad_sim/mocap/pose', qos_profile_sensor_data)
-    wrench = node.create_publisher(WrenchStamped, '/quad_smc/wrench', RELIABLE)
-    attitude = node.create_publisher(QuaternionStamped, '/quad_smc/attitude_setpoint', RELIABLE)
-    frame = load_airframe('paper_table1')
-    p = frame.propulsion
-    f_max = 4 * p.thrust_coefficient * (p.kv_rad_s_per_v * p.voltage_max_v) ** 2
-    q_pose, q_set = quat_from_euler(0.1, 0.2, 0.3), quat_from_euler(0.05, -0.1, 0.4)
-
-    def spin(seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.005)
-
-    captured = []  # when each pose was captured, on this machine's monotonic clock (ns)
-    try:
-        # only a bound for a bridge that never comes; a busy machine may take its time
-        deadline = time.monotonic() + 60.0
-        while min(pub.get_subscription_count() for pub in (poses, wrench, attitude)) == 0:
-            assert bridge.poll() is None, bridge.communicate()
-            assert time.monotonic() < deadline, 'the bridge did not subscribe in 60 s'
-            spin(0.05)
-        spin(0.3)  # let the matches settle on the bridge's side too
-        for k in range(150):  # 1.5 s at 100 Hz
-            t = 1000.0 + 0.01 * k
-            # a live pose: stamped on the node clock 10 ms before it is sent, as a mocap
-            # system's capture stamp is
-            wall, mono = node.get_clock().now().nanoseconds, time.monotonic_ns()
-            captured.append(mono - LATENCY_NS)
-            poses.publish(m.pose_msg((wall - LATENCY_NS) * 1e-9, [1.0 + 0.01 * k, 2.0, 3.0],
-                                     q_pose))
-            sp = QuaternionStamped()
-            sp.header.stamp = m.to_time(t)
-            o = sp.quaternion
-            o.w, o.x, o.y, o.z = q_set
-            thrust = WrenchStamped()
-            thrust.header.stamp, thrust.wrench.force.z = m.to_time(t), 0.5 * f_max
-            attitude.publish(sp)  # before its thrust: the bridge pairs them by stamp
-            wrench.publish(thrust)
-            spin(0.01)
-        spin(0.6)
-        bridge.send_signal(signal.SIGINT)
-        _, err = bridge.communicate(timeout=10)
-        out, peer_err = peer.communicate(input='', timeout=10)
-    finally:
-        for proc in (bridge, peer):
-            if proc.poll() is None:
-                proc.kill()
-                proc.communicate()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-    assert bridge.returncode == 0, err
-    assert peer.returncode == 0, peer_err
-    result = json.loads(out)
+    with probe(env, 'mavlink_test_source', bridge, peer) as (node, executor):
+        statuses, captured, err, result = _fly_live(node, executor, bridge, peer)
     records = result['records']
+
     assert records and all(r['signature_block'] and r['verified'] for r in records)
 
     frames = [r for r in records if r['type'] == 'VISION_POSITION_ESTIMATE']
@@ -170,6 +143,69 @@ def test_bridge_forwards_mocap_and_setpoints_to_a_signed_autopilot(tmp_path, env
     assert int(last['timesync_replies']) == 1 and int(last['pose_stamps_rebased']) == 0
     assert int(last['signature_rejected']) == result['sent']['unsigned'] > 0
     assert any(s['level'] == b'\x01' and 'signature_rejected' in s['message'] for s in link)
+
+
+def _fly_live(node: Node, executor: SingleThreadedExecutor, bridge: subprocess.Popen,
+              peer: subprocess.Popen) -> tuple[list[dict], list[int], str, dict]:
+    """Live poses, stamped 10 ms before they are sent, and setpoints, 1.5 s at 100 Hz: (the
+    diagnostics, each pose's capture time on the monotonic clock, the bridge's stderr, the
+    peer's result)."""
+    statuses: list[dict] = []
+
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        statuses.extend({'name': s.name, 'level': s.level, 'message': s.message,
+                         **{kv.key: kv.value for kv in s.values}} for s in msg.status)
+
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, RELIABLE)
+    poses = node.create_publisher(PoseStamped, '/quad_sim/mocap/pose', qos_profile_sensor_data)
+    wrench = node.create_publisher(WrenchStamped, '/quad_smc/wrench', RELIABLE)
+    attitude = node.create_publisher(QuaternionStamped, '/quad_smc/attitude_setpoint', RELIABLE)
+    frame = load_airframe('paper_table1')
+    p = frame.propulsion
+    f_max = 4 * p.thrust_coefficient * (p.kv_rad_s_per_v * p.voltage_max_v) ** 2
+    q_pose, q_set = quat_from_euler(0.1, 0.2, 0.3), quat_from_euler(0.05, -0.1, 0.4)
+
+    def spin(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.005)
+
+    captured = []  # when each pose was captured, on this machine's monotonic clock (ns)
+    # only a bound for a bridge that never comes; a busy machine may take its time
+    deadline = time.monotonic() + 60.0
+    while min(pub.get_subscription_count() for pub in (poses, wrench, attitude)) == 0:
+        assert bridge.poll() is None, bridge.communicate()
+        assert time.monotonic() < deadline, 'the bridge did not subscribe in 60 s'
+        spin(0.05)
+    spin(0.3)  # let the matches settle on the bridge's side too
+    for k in range(150):  # 1.5 s at 100 Hz
+        t = 1000.0 + 0.01 * k
+        # a live pose: stamped on the node clock 10 ms before it is sent, as a mocap
+        # system's capture stamp is
+        wall, mono = node.get_clock().now().nanoseconds, time.monotonic_ns()
+        captured.append(mono - LATENCY_NS)
+        poses.publish(m.pose_msg((wall - LATENCY_NS) * 1e-9, [1.0 + 0.01 * k, 2.0, 3.0],
+                                 q_pose))
+        sp = QuaternionStamped()
+        sp.header.stamp = m.to_time(t)
+        o = sp.quaternion
+        o.w, o.x, o.y, o.z = q_set
+        thrust = WrenchStamped()
+        thrust.header.stamp, thrust.wrench.force.z = m.to_time(t), 0.5 * f_max
+        attitude.publish(sp)  # before its thrust: the bridge pairs them by stamp
+        wrench.publish(thrust)
+        spin(0.01)
+    def final() -> bool:
+        """The stream has stopped (no setpoint for 0.2 s), and a report came after: its
+        counters are the final ones."""
+        link = [st for st in statuses if st['name'] == f'{BRIDGE}: mavlink']
+        first = next((k for k, st in enumerate(link) if st['phase'] == 'stopped'), None)
+        return first is not None and first + 1 < len(link)
+
+    while not final():
+        assert time.monotonic() < deadline + 60.0, 'the setpoint stream did not stop'
+        spin(0.05)
+    return (statuses, captured, *finish(bridge, peer))
 
 
 def test_bad_signing_key_file_fails_the_node_naming_it(tmp_path, env):
@@ -219,17 +255,12 @@ def test_a_replayed_file_of_another_body_and_epoch_goes_out_on_the_link_clock(tm
         'replay.wait_subscribers': 1, 'mavlink.url': url,
         'mavlink.signing_key_file': str(key), 'mavlink.require_signing': 'true'})
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    context = Context()
-    rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
-    node = rclpy.create_node('mavlink_replay_probe', context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
     received, statuses = [], {}
-    node.create_subscription(PoseStamped, f'/vrpn_mocap/{body}/pose', received.append,
-                             qos_profile_sensor_data)
-    node.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: statuses.update(
-        {s.name: {kv.key: kv.value for kv in s.values} for s in msg.status}), RELIABLE)
-    try:
+    with probe(env, 'mavlink_replay_probe', bridge, peer) as (node, executor):
+        node.create_subscription(PoseStamped, f'/vrpn_mocap/{body}/pose', received.append,
+                                 qos_profile_sensor_data)
+        node.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: statuses.update(
+            {s.name: {kv.key: kv.value for kv in s.values} for s in msg.status}), RELIABLE)
         deadline = time.monotonic() + 60.0
         while statuses.get(f'{BRIDGE}: replay', {}).get('done') != 'True':
             assert time.monotonic() < deadline and bridge.poll() is None, statuses
@@ -239,24 +270,11 @@ def test_a_replayed_file_of_another_body_and_epoch_goes_out_on_the_link_clock(tm
         while int(statuses[f'{BRIDGE}: mavlink']['poses_sent']) == sent_before and \
                 time.monotonic() < deadline:  # one more report, after the last pose went
             executor.spin_once(timeout_sec=0.05)
-        bridge.send_signal(signal.SIGINT)
-        _, err = bridge.communicate(timeout=10)
-        out, peer_err = peer.communicate(input='', timeout=10)
-    finally:
-        for proc in (bridge, peer):
-            if proc.poll() is None:
-                proc.kill()
-                proc.communicate()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-    assert bridge.returncode == 0, err
-    assert peer.returncode == 0, peer_err
+        err, result = finish(bridge, peer)
     assert f"names its body vicon0; replayed as the bridge's body {body}" in err
     replay, link = statuses[f'{BRIDGE}: replay'], statuses[f'{BRIDGE}: mavlink']
     assert int(replay['poses_published']) == n and received
     assert received[0].header.stamp.sec == 1403715273  # the topic keeps the file's stamps
-    result = json.loads(out)
     frames = [r for r in result['records'] if r['type'] == 'VISION_POSITION_ESTIMATE']
     assert len(frames) == int(link['poses_sent']) >= n // 4 * 0.8  # 50 Hz of 200 Hz
     assert int(link['pose_stamps_rebased']) >= len(frames)
