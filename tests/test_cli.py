@@ -6,14 +6,18 @@ import csv
 import json
 import math
 import struct
+import tracemalloc
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import yaml
 
-from quad_tools import cli, plots
+from quad_tools import campaign_report, cli, compare, evaluate, plots, replay, report
+from quad_tools import scenario as tools_scenario
 from quad_tools.report import write_report
+from quad_tools.runner import Recording, prepare_file, simulate
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config'
@@ -327,3 +331,201 @@ def test_out_that_is_not_a_previous_run_is_refused(tmp_path, capsys):
     assert cli.main(['sim', str(path), '--out', str(precious)]) == cli.BAD_INPUT
     assert 'refusing to replace' in capsys.readouterr().err
     assert (precious / 'notes.txt').read_text() == 'keep me'
+
+
+# --- bad input to every subcommand: one line, exit 2, before any work ---------------------------
+
+BINARY = b'\x89PNG\r\n\x1a\n\x00\xff\xfe' + bytes(range(256))
+#: Each subcommand's arguments for a scenario file S and an output folder O (None: it takes no
+#: scenario of its own there); `tmp` for the campaign file and the bag it would read.
+COMMANDS = {
+    'sim': lambda s, o, tmp: ['sim', str(s), '--out', str(o)],
+    'fly': lambda s, o, tmp: ['fly', str(s), '--out', str(o)],
+    'demo': lambda s, o, tmp: ['demo', '--out', str(o)],
+    'compare': lambda s, o, tmp: ['compare', str(s), '--out', str(o), '--controllers',
+                                  'paper_robust'],
+    'campaign': lambda s, o, tmp: ['campaign', str(campaign_file(tmp, s)), '--out', str(o)],
+    'campaign --rerun': lambda s, o, tmp: ['campaign', str(campaign_file(tmp, s)), '--out',
+                                           str(o), '--rerun', '0'],
+    'eval': lambda s, o, tmp: ['eval', str(tmp / 'bag'), '--scenario', str(s), '--out', str(o)],
+    'replay': lambda s, o, tmp: ['replay', str(tmp / 'bag'), '--scenario', str(s), '--out',
+                                 str(o)],
+}
+#: Bad inputs: what each does to the scenario file or the output folder, and what the one-line
+#: error must name besides the file.
+FAULTS = {
+    'out_is_a_file': 'file, not a folder',
+    'out_is_not_a_previous_run': 'not a previous run',
+    'out_under_a_file': 'is a file',
+    'binary_scenario': 'not a UTF-8 text file',
+    'unknown_airframe': 'airframe: no_such_frame',
+    'unknown_controller': 'controller: no_such_controller',
+    'too_long_for_memory': 'duration_s: 100000 s',
+}
+#: Those that do not apply: eval and replay do not record the scenario's duration (they read a
+#: bag), and a campaign records whole flights only with --rerun.
+NOT_APPLICABLE = {('eval', 'too_long_for_memory'), ('replay', 'too_long_for_memory'),
+                  ('campaign', 'too_long_for_memory')}
+
+
+def campaign_file(folder: Path, scenario: Path) -> Path:
+    path = folder / 'campaign.yaml'
+    path.write_text(yaml.safe_dump({
+        'scenario': str(scenario), 'controllers': ['paper_robust'], 'samples': 4, 'seed': 0,
+        'batch_size': 4, 'success': {'max_error_m': 0.05, 'rmse_m': 0.02}}))
+    return path
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Fail where a subcommand would start its work: simulate, fly, read a bag, run a campaign."""
+    def started(*args, **kwargs):
+        raise AssertionError('work started before the input was checked')
+    for module, name in ((cli, 'simulate'), (cli, 'fly'), (compare, 'simulate'),
+                         (campaign_report, 'run'), (campaign_report, 'write_rerun'),
+                         (replay, 'load_flight'), (evaluate, 'load_recording')):
+        monkeypatch.setattr(module, name, started)
+
+
+def faulty_input(tmp_path: Path, command: str, fault: str,
+                 monkeypatch) -> tuple[Path, Path, str]:
+    """The scenario file, the output folder and the file the error must name, for a fault."""
+    config = tmp_path / 'config'  # the demo reads config/scenarios/demo.yaml: a copy to break
+    (config / 'scenarios').mkdir(parents=True)
+    for sub in CONFIG.iterdir():
+        if sub.name != 'scenarios':
+            (config / sub.name).symlink_to(sub)
+    monkeypatch.setenv('QUAD_CONFIG_DIR', str(config))
+    monkeypatch.setattr(tools_scenario, 'available_bytes', lambda: 2**30, raising=False)
+    changes = {'unknown_airframe': {'airframe': 'no_such_frame'},
+               'unknown_controller': {'controller': 'no_such_controller'},
+               'too_long_for_memory': {'duration_s': 100000.0}}.get(fault, {})
+    scenario = short_scenario(config / 'scenarios', 'paper_helix', 'demo', **changes)
+    if fault == 'binary_scenario':
+        scenario.write_bytes(BINARY)
+    out = tmp_path / 'out'
+    named = scenario
+    if fault == 'out_is_a_file':
+        out.write_text('keep me')
+        named = out
+    elif fault == 'out_is_not_a_previous_run':
+        # --rerun adds to any folder; the rerun folder it would replace is the one checked.
+        named = out / 'rerun_0_paper_robust' if command == 'campaign --rerun' else out
+        named.mkdir(parents=True)
+        (named / 'notes.txt').write_text('keep me')
+    elif fault == 'out_under_a_file':
+        (tmp_path / 'file').write_text('keep me')
+        out = named = tmp_path / 'file' / 'out'
+    return scenario, out, str(named)
+
+
+def tree(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() if p.is_file() else b''
+            for p in sorted(folder.rglob('*')) if 'config' not in p.parts}
+
+
+@pytest.mark.parametrize('fault', FAULTS)
+@pytest.mark.parametrize('command', COMMANDS)
+def test_bad_input_is_one_line_exit_2_before_any_work(command, fault, tmp_path, monkeypatch,
+                                                      capsys, no_work):
+    """Every subcommand, every kind of bad file or output folder: a one-line error naming the
+    file and the key, exit 2, nothing flown, read or written, and nothing deleted."""
+    if (command, fault) in NOT_APPLICABLE:
+        pytest.skip('this command does not record the scenario')
+    scenario, out, named = faulty_input(tmp_path, command, fault, monkeypatch)
+    argv = COMMANDS[command](scenario, out, tmp_path)
+    campaign = tmp_path / 'campaign.yaml'
+    before = tree(tmp_path)
+    assert cli.main(argv) == cli.BAD_INPUT == 2
+    captured = capsys.readouterr()
+    lines = captured.err.splitlines()
+    assert len(lines) == 1, captured.err
+    assert named in lines[0] or (command.startswith('campaign') and str(campaign) in lines[0])
+    assert FAULTS[fault] in lines[0], lines[0]
+    assert captured.out == ''
+    assert tree(tmp_path) == before  # nothing written, nothing deleted
+
+
+def test_bag_repair_of_something_that_is_not_a_bag_is_one_line_exit_2(tmp_path, capsys):
+    binary = tmp_path / 'file.mcap'
+    binary.write_bytes(BINARY)
+    for target in (binary, tmp_path / 'missing', tmp_path):
+        assert cli.main(['bag', 'repair', str(target)]) == 2
+        lines = capsys.readouterr().err.splitlines()
+        assert len(lines) == 1 and str(target) in lines[0], lines
+    assert binary.read_bytes() == BINARY
+
+
+def test_the_previous_runs_folder_of_another_command_is_not_replaced(tmp_path, capsys, no_work):
+    """A marker is the command's own result file: a compare folder (compare.json) is not a
+    `quad sim` output, and is kept."""
+    out = tmp_path / 'out'
+    out.mkdir()
+    (out / 'compare.json').write_text('{}')
+    path = short_scenario(tmp_path, 'paper_helix', 'other')
+    assert cli.main(['sim', str(path), '--out', str(out)]) == 2
+    assert 'no report.json' in capsys.readouterr().err
+    assert (out / 'compare.json').read_text() == '{}'
+
+
+def test_an_empty_out_folder_is_used(tmp_path, no_plots):
+    out = tmp_path / 'empty'
+    out.mkdir()
+    path = short_scenario(tmp_path, 'paper_helix', 'empty_out', duration_s=2.0)
+    assert cli.main(['sim', str(path), '--out', str(out)]) == 0
+    assert (out / 'report.json').is_file()
+
+
+def test_the_memory_estimate_covers_a_recorded_run(tmp_path):
+    """The memory a recorded run holds grows by at most BYTES_PER_STEP a control step (the
+    simulation and the timeseries.csv table; the plots are decimated), and by not much less:
+    measured 368 + 263 bytes."""
+    peaks = {}
+    for duration in (2.0, 6.0):
+        path = short_scenario(tmp_path, 'pelican_disturbance_x', f'mem_{duration:g}',
+                              duration_s=duration, disturbances=[])
+        setup, _, _ = prepare_file(str(path))
+        airframes = [setup.scenario.true_params.apply(setup.nominal)]
+        simulate(setup, airframes, record=True)  # compiled and warm
+        tracemalloc.start()
+        _, rec = simulate(setup, airframes, record=True)
+        report.write_timeseries(rec, tmp_path / 'timeseries.csv')
+        peaks[duration] = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        del rec
+    per_step = (peaks[6.0] - peaks[2.0]) / (4.0 * setup.scenario.control_rate_hz)
+    assert 0.85 * tools_scenario.BYTES_PER_STEP < per_step <= tools_scenario.BYTES_PER_STEP
+
+
+def test_a_duration_that_fits_is_not_refused(tmp_path):
+    scenario, path = tools_scenario.load_scenario(short_scenario(tmp_path, 'paper_helix', 'fits'))
+    tools_scenario.check_memory(scenario, path)
+    assert tools_scenario.recording_bytes(scenario) == 2500 * tools_scenario.BYTES_PER_STEP
+
+
+# --- a flight that stops before settle_s ---------------------------------------------------------
+
+def test_a_flight_that_disarms_before_settle_gives_a_report_with_a_note(tmp_path, monkeypatch,
+                                                                        capsys, no_plots):
+    """`quad fly` on a flight whose bag ends (disarmed) at 0.6 s, before the scenario's 1 s
+    settle_s: exit 0 and a report whose after-settle metrics are null, with the reason."""
+    from test_eval_cli import recording_to_bag
+    path = short_scenario(tmp_path, 'paper_helix', 'stops_early')
+    setup, _, _ = prepare_file(str(path))
+    _, rec = simulate(setup, [setup.scenario.true_params.apply(setup.nominal)], record=True)
+    k = 300  # 0.6 s at 500 Hz
+    early = Recording(rec.t[:k], rec.state[:k], rec.reference.at(slice(0, k)), rec.command[:k])
+
+    def flown(scenario, scenario_path, out, progress, lockstep):
+        recording_to_bag(early, out / 'bag')
+        return SimpleNamespace(outcome='completed', exit_codes={}, wall_s=1.0,
+                               realtime_factor=1.0)
+    monkeypatch.setattr(cli, 'fly', flown)
+    out = tmp_path / 'out'
+    assert cli.main(['fly', str(path), '--out', str(out)]) == 0
+    result = strict_json(out / 'report.json')
+    assert result['max_error_m'] is None and result['yaw_max_error_rad'] is None
+    (note,) = result['notes']
+    assert 'before settle_s' in note and '1 s' in note
+    assert result['rmse_m'] is not None and result['rmse_m'] < 0.01
+    assert 'before settle_s' in capsys.readouterr().err

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import types
 import typing
 from collections.abc import Mapping
@@ -150,15 +151,36 @@ def parse(cls: type[T], data: Any, source: str, where: str = '') -> T:
         raise ConfigError(f'{prefix} {exc}') from exc
 
 
+class _Loader(yaml.SafeLoader):
+    """YAML 1.1's safe loader, reading ``1e-3`` as the float users mean (YAML 1.2 does; 1.1
+    wants a dot in the mantissa and makes it a string)."""
+
+
+_Loader.add_implicit_resolver(
+    'tag:yaml.org,2002:float',
+    re.compile(r'''^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                  |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                  |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                  |[-+]?[0-9][0-9_]*(?::[0-5]?[0-9])+\.[0-9_]*
+                  |[-+]?\.(?:inf|Inf|INF)
+                  |\.(?:nan|NaN|NAN))$''', re.X),
+    list('-+0123456789.'))
+
+
 def load_yaml(path: Path) -> Any:
-    """Read a YAML file, turning I/O and syntax problems into a ConfigError naming the file."""
+    """Read a YAML file, turning I/O, encoding and syntax problems into a ConfigError naming the
+    file."""
     try:
         with open(path, encoding='utf-8') as f:
-            return yaml.safe_load(f)
+            return yaml.load(f, Loader=_Loader)
     except OSError as exc:
         raise ConfigError(f'{path}: cannot read: {exc.strerror}') from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f'{path}: not a UTF-8 text file (byte 0x{exc.object[exc.start]:02x} '
+                          f'at offset {exc.start})') from exc
     except yaml.YAMLError as exc:
-        raise ConfigError(f'{path}: invalid YAML: {exc}') from exc
+        problem = ' '.join(str(exc).split())  # one line: the message and where
+        raise ConfigError(f'{path}: invalid YAML: {problem}') from exc
 
 
 def load(cls: type[T], path: Path) -> T:

@@ -27,6 +27,22 @@ class ScenarioBase:
     control_rate_hz: float = spec(500.0, low=1.0, high=10000.0, unit='Hz')
 
 
+#: Scenario keys that name another config file, and the folder a bare name is looked up in.
+REFERENCES = {'airframe': 'airframes', 'controller': 'controllers'}
+
+
+def check_references(scenario: ScenarioBase, path: str | Path) -> None:
+    """Every file the scenario names exists; an error names the scenario file and the key."""
+    for key, kind in REFERENCES.items():
+        name = getattr(scenario, key, None)
+        if name is None:
+            continue
+        try:
+            config.resolve(name, kind)
+        except config.ConfigError as exc:
+            raise config.ConfigError(f'{path}: {key}: {exc}') from exc
+
+
 def load_sections(cls: type[T], path: str | Path) -> T:
     """The keys of ``cls`` from a scenario file; the other layers' keys are left to them."""
     path = config.resolve(str(path), 'scenarios')
@@ -34,4 +50,6 @@ def load_sections(cls: type[T], path: str | Path) -> T:
     if not isinstance(data, dict):
         raise config.ConfigError(f'{path}: must be a mapping, got {type(data).__name__}')
     own = {f.name for f in dataclasses.fields(cls)}
-    return config.parse(cls, {k: v for k, v in data.items() if k in own}, str(path))
+    scenario = config.parse(cls, {k: v for k, v in data.items() if k in own}, str(path))
+    check_references(scenario, path)
+    return scenario

@@ -12,9 +12,11 @@ import pytest
 import yaml
 
 from quad_core.airframe import Airframe, Propulsion, load_airframe
-from quad_core.config import ConfigError
+from quad_core.config import ConfigError, load, load_yaml
+from quad_core.scenario import load_sections
 from quad_smc.controller import load_preset
-from quad_tools.scenario import load_scenario
+from quad_smc.scenario import SmcScenario
+from quad_tools.scenario import Scenario, load_scenario
 
 AIRFRAME = {
     'name': 'test_frame',
@@ -401,3 +403,62 @@ def test_a_name_resolves_through_the_config_dir(tmp_path, monkeypatch):
     write(tmp_path / 'airframes', changed(AIRFRAME, mass_kg=3.0), 'heavy.yaml')
     monkeypatch.setenv('QUAD_CONFIG_DIR', str(tmp_path))
     assert load_airframe('heavy').mass_kg == 3.0
+
+
+@pytest.mark.parametrize('text, value', [('1e-3', 1e-3), ('-2.5E+2', -250.0), ('1_0e-1', 1.0),
+                                         ('.5', 0.5), ('3', 3), ('1e', '1e'), ('e3', 'e3')])
+def test_an_exponent_without_a_dot_is_a_float(tmp_path, text, value):
+    """YAML 1.1 wants a dot in a float's mantissa and reads ``1e-3`` as a string; users mean
+    the float. Integers stay integers and words stay strings."""
+    path = tmp_path / 'value.yaml'
+    path.write_text(f'value: {text}\n')
+    assert load_yaml(path) == {'value': value}
+    assert type(load_yaml(path)['value']) is type(value)
+
+
+def test_plant_step_written_1e_3_is_accepted(tmp_path):
+    path = tmp_path / 'scenario.yaml'
+    path.write_text(yaml.safe_dump(changed(SCENARIO, plant='rigid_body'))
+                    + 'plant_step_s: 1e-3\ncontrol_rate_hz: 5e2\n')
+    scenario = load(Scenario, path)
+    assert scenario.plant_step_s == 1e-3 and scenario.control_rate_hz == 500.0
+
+
+def test_a_binary_file_names_the_file(tmp_path):
+    path = tmp_path / 'frame.yaml'
+    path.write_bytes(b'\x89PNG\r\n\x1a\n\x00\xff' + bytes(range(256)))
+    with pytest.raises(ConfigError, match='not a UTF-8 text file') as info:
+        load_airframe(path)
+    assert str(path) in str(info.value)
+    assert '\n' not in str(info.value)
+
+
+def test_invalid_yaml_is_one_line(tmp_path):
+    path = tmp_path / 'broken.yaml'
+    path.write_text('name: x\nmass_kg: [1.0, 2.0\n')
+    with pytest.raises(ConfigError) as info:
+        load_airframe(path)
+    assert '\n' not in str(info.value) and 'line' in str(info.value)
+
+
+@pytest.mark.parametrize('loader', ['tools', 'node'])
+def test_an_unknown_airframe_or_controller_names_the_scenario_file_and_key(tmp_path,
+                                                                         monkeypatch, loader):
+    """The name of a file that does not exist is an error in the scenario, at its key; the
+    nodes' reading of their own sections checks the same."""
+    config = tmp_path / 'config'
+    for kind in ('airframes', 'controllers'):
+        (config / kind).mkdir(parents=True)
+    monkeypatch.setenv('QUAD_CONFIG_DIR', str(config))
+    path = write(tmp_path, SCENARIO, 'scenario.yaml')
+
+    def load_it():
+        return load_scenario(path)[0] if loader == 'tools' else load_sections(SmcScenario, path)
+    with pytest.raises(ConfigError, match=f'^{path}: airframe: test_frame: no such airframe'):
+        load_it()
+    write(config / 'airframes', AIRFRAME, 'test_frame.yaml')
+    with pytest.raises(ConfigError,
+                       match=f'^{path}: controller: test_preset: no such controller'):
+        load_it()
+    write(config / 'controllers', PRESET, 'test_preset.yaml')
+    assert load_it().controller == 'test_preset'

@@ -27,6 +27,7 @@ from quad_tools.campaign import (
     sample_factors,
 )
 from quad_tools.campaign_config import FACTORS, SuccessBounds
+from quad_tools.scenario import check_memory
 
 #: Exit code for bad input.
 BAD_INPUT = 2
@@ -172,6 +173,11 @@ def _mm(value: float | None) -> str:
     return '∞ (diverged)' if np.isinf(value) else f'{value * 1000:.3g} mm'
 
 
+def rerun_folder(out: Path, index: int, name: str) -> Path:
+    """Where ``--rerun`` writes sample ``index`` of controller ``name``."""
+    return out / f'rerun_{index}_{name}'
+
+
 def write_rerun(plan: Plan, index: int, out: Path, progress: Callable[[str], Progress]
                 ) -> list[dict]:
     """Sample ``index`` alone for each planned controller, into ``out/rerun_<index>_<name>/``:
@@ -194,7 +200,7 @@ def write_rerun(plan: Plan, index: int, out: Path, progress: Callable[[str], Pro
                                      'success': bool(ok[0]),
                                      'factors': sample_factors(c, index),
                                      'conditions': conditions_dict(batch_conditions(c, batch))}
-        folder = out / f'rerun_{index}_{entry.name}'
+        folder = rerun_folder(out, index, entry.name)
         report.replace_output(folder)
         report.write_report(result, folder / 'report.json')
         report.write_timeseries(rec, folder / 'timeseries.csv')
@@ -234,6 +240,9 @@ def main_campaign(args: argparse.Namespace, progress: Callable[[str], Progress])
             if not 0 <= args.rerun < plan.campaign.samples:
                 raise ConfigError(f'--rerun: must be a sample index in [0, '
                                   f'{plan.campaign.samples - 1}], got {args.rerun}')
+            check_memory(plan.scenario, plan.path)  # a rerun records the whole flight
+            for entry in plan.entries():
+                report.check_output(rerun_folder(args.out, args.rerun, entry.name))
             write_rerun(plan, args.rerun, args.out, progress)
             return 0
         report.replace_output(args.out, marker='summary.json')

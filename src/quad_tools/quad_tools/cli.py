@@ -11,12 +11,14 @@ from pathlib import Path
 
 import numpy as np
 
-from quad_core.config import ConfigError
+from quad_core.config import ConfigError, resolve
+from quad_core.scenario import load_sections
+from quad_smc.scenario import SmcScenario
 from quad_tools import campaign_report, compare, evaluate, plots, replay, report, sampling
 from quad_tools.bag.cli import main_bag
 from quad_tools.fly import fly
 from quad_tools.runner import prepare_file, simulate
-from quad_tools.scenario import load_scenario
+from quad_tools.scenario import check_memory, load_scenario
 
 #: Exit code for bad input (a bad scenario, preset or airframe, or bad arguments).
 BAD_INPUT = 2
@@ -38,6 +40,8 @@ def progress_printer(label: str) -> Callable[[float], None]:
 def run_sim(scenario_arg: str, out: Path, samples: int | None, seed: int) -> dict:
     """Run a scenario (optionally as a Monte Carlo batch) and write everything to ``out``."""
     setup, path, notes = prepare_file(scenario_arg)
+    check_memory(setup.scenario, path)
+    report.check_output(out)
     for note in notes:
         print(note, file=sys.stderr)
     scenario = setup.scenario
@@ -67,11 +71,12 @@ def run_sim(scenario_arg: str, out: Path, samples: int | None, seed: int) -> dic
 
 def run_fly(scenario_arg: str, out: Path, lockstep: bool = True) -> dict:
     """Fly the node suite on a scenario, record it to ``out/bag`` and evaluate the bag."""
-    scenario, path = load_scenario(scenario_arg)
+    setup, path, _ = prepare_file(scenario_arg)  # the airframe and controller files too
+    check_memory(setup.scenario, path)  # its bag is evaluated into memory
     report.replace_output(out)
     mode = 'lockstep' if lockstep else 'real time'
-    flight = fly(scenario, path, out, progress_printer(f'{path.stem} (node suite, {mode})'),
-                 lockstep)
+    flight = fly(setup.scenario, path, out,
+                 progress_printer(f'{path.stem} (node suite, {mode})'), lockstep)
     summary = {'outcome': flight.outcome, 'mode': mode, 'exit_codes': flight.exit_codes,
                'wall_s': flight.wall_s, 'realtime_factor': flight.realtime_factor}
     try:
@@ -142,12 +147,48 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def output_marker(args: argparse.Namespace) -> str | None:
+    """The file that marks a folder as this subcommand's previous output (None: ``--out`` is a
+    folder that runs are added to, as ``campaign --rerun`` does)."""
+    if args.command == 'campaign':
+        return None if args.rerun is not None else 'summary.json'
+    return {'replay': 'replay.json', 'compare': 'compare.json'}.get(args.command, 'report.json')
+
+
+def preflight(args: argparse.Namespace) -> None:
+    """The checks that need no work, before any: the output folder, and the scenario and
+    controller files a subcommand would otherwise find bad only after flying something."""
+    report.check_output(args.out, output_marker(args))
+    if args.command == 'compare':
+        for name in args.scenarios:
+            check_memory(*load_scenario(name))
+        for name in args.controllers or ():
+            try:
+                resolve(name, 'controllers')
+            except ConfigError as exc:
+                raise ConfigError(f'--controllers {name}: {exc}') from exc
+    if args.command == 'replay' and args.scenario:
+        load_sections(SmcScenario, args.scenario)
+
+
+def one_line(exc: BaseException) -> str:
+    """An error message on one line (YAML and nested errors may span several)."""
+    return ' '.join(str(exc).split())
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns 0 when the run completes (diverged or not), 2 on bad input."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ['bag']:
         return main_bag(argv[1:])
     args = _parser().parse_args(argv)
+    if args.command == 'demo':
+        args.scenario = 'demo'
+    try:
+        preflight(args)
+    except (ConfigError, ValueError) as exc:
+        print(f'quad {args.command}: error: {one_line(exc)}', file=sys.stderr)
+        return BAD_INPUT
     if args.command == 'eval':
         return evaluate.main_eval(args)
     if args.command == 'replay':
@@ -156,15 +197,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return compare.main_compare(args)
     if args.command == 'campaign':
         return campaign_report.main_campaign(args, progress_printer)
-    if args.command == 'demo':
-        args.scenario = 'demo'
     try:
         if args.command in ('fly', 'demo'):
             result = run_fly(args.scenario, args.out, not getattr(args, 'realtime', False))
         else:
             result = run_sim(args.scenario, args.out, args.samples, args.seed)
     except (ConfigError, ValueError) as exc:
-        print(f'error: {exc}', file=sys.stderr)
+        print(f'quad {args.command}: error: {one_line(exc)}', file=sys.stderr)
         return BAD_INPUT
     print(_headline(result))
     print(f'wrote {args.out}/report.json, timeseries.csv and plots/')

@@ -352,8 +352,16 @@ def evaluate_bag(bag: str | Path, scenario: str | None = None, settle_s: float |
     setup, path, notes = prepare_file(scenario) if scenario else (None, None, [])
     rec, stamps, more = load_recording(bag, topics)
     duration = duration_s(stamps)
-    settle = _settle(settle_s, setup, duration)
     name = path.stem if path else bag_name(bag)
+    if settle_s is None and setup is not None and setup.scenario.settle_s >= duration:
+        # The flight stopped (disarmed) before the scenario's settle_s: nothing after it to
+        # measure, which is a result, not bad input.
+        why = (f'the flight ended at {duration:g} s, before settle_s '
+               f'({setup.scenario.settle_s:g} s): no after-settle metrics')
+        result = build_eval_report(rec, name, duration, setup.scenario.settle_s, setup)
+        result.update(max_error_m=None, yaw_max_error_rad=None, notes=[why])
+        return Evaluation(result, rec, notes + more + [f'note: {why}'])
+    settle = _settle(settle_s, setup, duration)
     return Evaluation(build_eval_report(rec, name, duration, settle, setup), rec, notes + more)
 
 

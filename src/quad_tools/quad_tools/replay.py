@@ -29,10 +29,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from quad_core import messages as m
-from quad_core.config import ConfigError
+from quad_core.config import ConfigError, load_yaml
 from quad_smc.smc_node import SmcParams
 from quad_tools import plots, report
 from quad_tools.bag import NotABagError
@@ -78,7 +77,12 @@ def node_params(bag: Path, scenario: str | None) -> dict[str, Any]:
     beside = bag.resolve().parent / 'params' / 'quad_smc.yaml'
     params: dict[str, Any] = {}
     if beside.exists():
-        params = yaml.safe_load(beside.read_text())['quad_smc']['ros__parameters']
+        data = load_yaml(beside)
+        try:
+            params = dict(data['quad_smc']['ros__parameters'])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f'{beside}: quad_smc.ros__parameters: missing or not a '
+                              'mapping') from exc
     if scenario:
         params['scenario'] = str(Path(scenario).resolve()) if Path(scenario).exists() \
             else scenario

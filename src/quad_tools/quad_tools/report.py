@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import shutil
 from pathlib import Path
 from typing import Any
@@ -105,12 +106,30 @@ def write_timeseries(rec: Recording, path: Path) -> None:
     np.savetxt(path, table, delimiter=',', header=CSV_COLUMNS, comments='', fmt='%.9g')
 
 
-def replace_output(out: Path, marker: str = 'report.json') -> None:
-    """Create ``out``, replacing a previous run's output (a folder holding ``marker``); never an
-    unrelated folder."""
-    if out.exists():
-        if out.is_dir() and any(out.iterdir()) and not (out / marker).is_file():
+def check_output(out: Path, marker: str | None = 'report.json') -> None:
+    """Refuse an output folder that :func:`replace_output` must not replace: anything but a
+    missing path, an empty folder or a previous run's output (a folder holding ``marker``).
+    With ``marker`` None, ``out`` is a folder runs are added to: any folder will do."""
+    try:
+        if out.is_symlink() or (out.exists() and not out.is_dir()):
+            raise ConfigError(f'--out {out}: is a file, not a folder; refusing to replace it')
+        if (marker is not None and out.is_dir() and any(out.iterdir())
+                and not (out / marker).is_file()):
             raise ConfigError(f'--out {out}: exists and is not a previous run (no {marker}); '
                               'refusing to replace it')
-        shutil.rmtree(out) if out.is_dir() else out.unlink()
+        parent = next(p for p in out.absolute().parents if p.exists())
+    except OSError as exc:
+        raise ConfigError(f'--out {out}: cannot inspect it: {exc.strerror}') from exc
+    if not parent.is_dir():
+        raise ConfigError(f'--out {out}: {parent} is a file, not a folder')
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f'--out {out}: cannot write in {parent}')
+
+
+def replace_output(out: Path, marker: str = 'report.json') -> None:
+    """Create ``out``, replacing a previous run's output (see :func:`check_output`); never a
+    file or an unrelated folder."""
+    check_output(out, marker)
+    if out.exists():
+        shutil.rmtree(out)
     out.mkdir(parents=True)

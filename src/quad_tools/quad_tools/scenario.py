@@ -3,11 +3,13 @@ the runner's (settle time, start state, divergence limit)."""
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 from quad_core import config
 from quad_core.config import spec
+from quad_core.scenario import check_references
 from quad_sim.scenario import SimScenario
 from quad_smc.scenario import SmcScenario
 
@@ -19,6 +21,10 @@ DEFAULT_TOPICS = (
     '/quad_smc/flight_state',
 )
 NODE_NAMES = ('recorder', 'quad_mocap_bridge', 'quad_smc', 'quad_sim')
+#: Bytes a fully recorded flight holds per control step at its peak: 368 for the recording and
+#: the reference sampled for the whole run, 263 more for the table timeseries.csv is written
+#: from (tracemalloc, tests/test_cli.py::test_the_memory_estimate_covers_a_recorded_run).
+BYTES_PER_STEP = 640
 
 
 @dataclass(frozen=True)
@@ -81,6 +87,38 @@ class Scenario(SimScenario, SmcScenario):
 
 
 def load_scenario(name_or_path: str | Path) -> tuple[Scenario, Path]:
-    """Load ``config/scenarios/<name>.yaml`` or a path; returns the scenario and its file."""
+    """Load ``config/scenarios/<name>.yaml`` or a path; returns the scenario and its file.
+    An airframe or controller it names must exist."""
     path = config.resolve(str(name_or_path), 'scenarios')
-    return config.load(Scenario, path), path
+    scenario = config.load(Scenario, path)
+    check_references(scenario, path)
+    return scenario, path
+
+
+def recording_bytes(scenario: Scenario) -> int:
+    """The memory a fully recorded flight of the scenario needs, bytes."""
+    return round(scenario.duration_s * scenario.control_rate_hz) * BYTES_PER_STEP
+
+
+def available_bytes() -> int:
+    """Memory available to a new allocation now (Linux ``MemAvailable``), bytes."""
+    try:
+        with open('/proc/meminfo') as f:
+            for line in f:
+                if line.startswith('MemAvailable:'):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf('SC_AVPHYS_PAGES') * os.sysconf('SC_PAGE_SIZE')
+
+
+def check_memory(scenario: Scenario, path: Path) -> None:
+    """Refuse, up front, a duration whose full recording would not fit in the memory available
+    now (for every command that records a whole flight: sim, fly, compare, campaign --rerun)."""
+    need, have = recording_bytes(scenario), available_bytes()
+    if need > have:
+        steps = round(scenario.duration_s * scenario.control_rate_hz)
+        raise config.ConfigError(
+            f'{path}: duration_s: {scenario.duration_s:g} s at {scenario.control_rate_hz:g} Hz '
+            f'is {steps} control steps; recording them needs about {need / 2**30:.1f} GiB of '
+            f'memory and {have / 2**30:.1f} GiB is available')
