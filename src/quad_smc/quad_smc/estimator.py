@@ -13,12 +13,32 @@
 - Latency: every IMU step is kept in a ring buffer; a pose is applied at its capture time and the
   buffer re-propagated to now with the stored IMU samples, so a late pose costs no lag.
 
-Inputs that are non-finite, out of order or older than the buffer are rejected and counted; the
-state is never touched by them.
+Trust (every rejection is counted in :attr:`StateEstimator.rejected`, by reason):
+
+- Plausibility: an IMU sample beyond the IMU's full scale (per IMU model, the ADIS16448's
+  ±1000 °/s and ±18 g by default) and a pose outside the configured bounds (the geofence plus a
+  margin) or with a non-unit quaternion are rejected, as are non-finite values.
+- Time: the estimator's clock is the newest accepted IMU stamp (or the known start state's).
+  An IMU sample up to ``max_future_s`` ahead of it is a step, so dropped samples cost nothing; one
+  further ahead, or at or before it, is held, not taken. ``reanchor_samples`` held samples in a
+  row that are consistent with each other (each a step of at most ``max_future_s`` after the
+  last) re-anchor the clock on them: ahead, as a gap that passed (integrated over at most
+  ``stale_timeout_s``); behind, as a clock that went back (the pose age is carried over). So a
+  lone future or past stamp never becomes "now", and neither a real gap nor a restarted clock
+  locks the stream out. A pose stamped beyond ``max_future_s`` of the clock is rejected, and the
+  pose age never goes negative: a pose stamped after the clock counts as taken at it.
+- Innovation gating: each pose is tested against the estimate it is applied to: the position
+  innovation ν with its covariance S = P_pp + R by the chi-square test νᵀ S⁻¹ ν ≤
+  ``position_gate_chi2`` (3 degrees of freedom; PX4's EKF2 gates external vision alike), and the
+  attitude innovation angle by ``attitude_gate_rad``. A gated pose does not touch the state.
+- Reset: ``reset_poses`` gated poses in a row that agree with each other (a plausible speed and
+  turn rate between them) mean the estimate, not the poses, is wrong: the state is reset to the
+  newest (position, attitude, the velocity between the first and the last), counted and logged.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -37,14 +57,28 @@ from quad_core.types import VehicleState
 #: State row: KF state (position, velocity, body accelerometer bias), its 9×9 covariance,
 #: the attitude quaternion and the gyro bias.
 POS, VEL, ABIAS, COV, QUAT, GBIAS, SIZE = 0, 3, 6, 9, 90, 94, 97
-#: Packed constants of the kernels.
-(C_ACCEL, C_WALK, C_POS, C_KP, C_KI, C_G, C_TIMEOUT, C_V0, C_B0, C_LAG, C_SIZE) = range(11)
-#: Columns of :attr:`StateEstimator.rejected`.
+#: Packed constants of the kernels (C_PMIN and C_PMAX: three each).
+(C_ACCEL, C_WALK, C_POS, C_KP, C_KI, C_G, C_TIMEOUT, C_V0, C_B0, C_LAG, C_FUTURE, C_GYRO_FS,
+ C_ACCEL_FS, C_GATE_POS, C_GATE_ATT, C_SPEED, C_PMIN, C_PMAX, C_SIZE) = (*range(16), 16, 19, 22)
+#: Columns of :attr:`StateEstimator.rejected`: inputs rejected by reason, then the re-anchorings
+#: of the IMU clock and the resets to the mocap pose.
 REJECTIONS = ('imu_invalid', 'imu_out_of_order', 'mocap_invalid', 'mocap_out_of_order',
-              'mocap_too_old')
-IMU_INVALID, IMU_ORDER, MOCAP_INVALID, MOCAP_ORDER, MOCAP_OLD = range(5)
+              'mocap_too_old', 'imu_future', 'imu_out_of_range', 'mocap_future',
+              'mocap_out_of_range', 'mocap_before_imu', 'mocap_position_gate',
+              'mocap_attitude_gate', 'imu_reanchored', 'mocap_reset')
+(IMU_INVALID, IMU_ORDER, MOCAP_INVALID, MOCAP_ORDER, MOCAP_OLD, IMU_FUTURE, IMU_RANGE,
+ MOCAP_FUTURE, MOCAP_RANGE, MOCAP_NO_IMU, MOCAP_POS_GATE, MOCAP_ATT_GATE, IMU_REANCHOR,
+ MOCAP_RESET) = range(14)
 #: Stamps closer than this are the same instant, s.
 TIME_EPS = 1e-9
+#: A pose quaternion's norm may differ from 1 by this (a float32 round trip is far inside).
+QUAT_NORM_TOL = 0.01
+#: Gated poses agree with each other within a plausible motion plus this many position noise σ
+#: and this angle (mocap attitude noise and the turn between frames).
+AGREE_SIGMA, AGREE_RAD = 6.0, 0.05
+STANDARD_GRAVITY = 9.80665
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -70,6 +104,35 @@ class EstimatorConfig:
     #: Initial standard deviations when starting from the first pose.
     initial_velocity_std_m_s: float = spec(1.0, low=0.0, high=1e3, unit='m/s')
     initial_accel_bias_std_m_s2: float = spec(0.3, low=0.0, high=1e3, unit='m/s²')
+    #: A sample (or pose) stamped further ahead of the estimator's clock is not taken as a step.
+    max_future_s: float = spec(0.05, low=0.0, low_open=True, high=10.0, unit='s')
+    #: Held IMU samples in a row, consistent with each other, that re-anchor the clock.
+    reanchor_samples: int = spec(5, low=2, high=1000)
+    #: The IMU's full scale (defaults: the ADIS16448 of the default sensing); beyond is a lie.
+    gyro_range_deg_s: float = spec(1000.0, low=0.0, low_open=True, high=1e5, unit='°/s')
+    accel_range_g: float = spec(18.0, low=0.0, low_open=True, high=1e4, unit='g')
+    #: Plausible pose positions: the flight's geofence plus a margin (the default geofence is
+    #: (−50, −50, −1) to (50, 50, 50) m).
+    pose_min_m: tuple[float, ...] = spec((-100.0, -100.0, -10.0), low=-1e6, high=1e6, length=3,
+                                         unit='m')
+    pose_max_m: tuple[float, ...] = spec((100.0, 100.0, 100.0), low=-1e6, high=1e6, length=3,
+                                         unit='m')
+    #: Chi-square gate on the position innovation, 3 degrees of freedom (p ≈ 1e-10 for a
+    #: consistent filter; genuine streams measured at most 5.9, 21 at twice the noise, 40 ms
+    #: latency and ±8 N impulses).
+    position_gate_chi2: float = spec(50.0, low=0.0, low_open=True)
+    #: Gate on the attitude innovation angle (genuine streams: at most 10 mrad, 19 stressed).
+    attitude_gate_rad: float = spec(0.2, low=0.0, low_open=True, high=math.pi, unit='rad')
+    #: Gated poses in a row, agreeing with each other, after which the state resets to them.
+    reset_poses: int = spec(5, low=2, high=1000)
+    #: The fastest the vehicle moves, for gated poses to agree with each other.
+    max_speed_m_s: float = spec(20.0, low=0.0, low_open=True, high=1000.0, unit='m/s')
+
+    def __post_init__(self) -> None:
+        for axis, (low, high) in enumerate(zip(self.pose_min_m, self.pose_max_m)):
+            if low >= high:
+                raise ValueError(f'pose_max_m[{axis}]: must be above pose_min_m[{axis}] '
+                                 f'({low:g}), got {high:g}')
 
 
 def _constants(cfg: EstimatorConfig, gravity: float) -> np.ndarray:
@@ -81,6 +144,11 @@ def _constants(cfg: EstimatorConfig, gravity: float) -> np.ndarray:
     c[C_KP], c[C_KI] = cfg.attitude_gain_per_s, cfg.gyro_bias_gain_per_s2
     c[C_G], c[C_TIMEOUT], c[C_V0] = gravity, cfg.stale_timeout_s, cfg.initial_velocity_std_m_s
     c[C_LAG] = 1.0 if cfg.latency_compensation else 0.0
+    c[C_FUTURE], c[C_SPEED] = cfg.max_future_s, cfg.max_speed_m_s
+    c[C_GYRO_FS] = math.radians(cfg.gyro_range_deg_s)
+    c[C_ACCEL_FS] = cfg.accel_range_g * STANDARD_GRAVITY
+    c[C_GATE_POS], c[C_GATE_ATT] = cfg.position_gate_chi2, cfg.attitude_gate_rad
+    c[C_PMIN:C_PMIN + 3], c[C_PMAX:C_PMAX + 3] = cfg.pose_min_m, cfg.pose_max_m
     return c
 
 
@@ -164,17 +232,23 @@ def _kf_predict(s: np.ndarray, acc: tuple, Rm: np.ndarray, dt: float, c: np.ndar
 
 
 @njit(cache=True)
-def _kf_correct(s: np.ndarray, z: np.ndarray, r: float) -> None:
-    """The position update, H = [I 0 0]: K = P Hᵀ (H P Hᵀ + r I)⁻¹, P ← P − K H P."""
-    P = s[COV:COV + 81].reshape(9, 9)
-    S = P[0:3, 0:3] + r * np.eye(3)
-    Si = np.empty((3, 3))  # the inverse by cofactors (S is symmetric positive definite)
+def _innovation_inverse(s: np.ndarray, r: float) -> np.ndarray:
+    """S⁻¹ of the position innovation, S = H P Hᵀ + r I, by cofactors (S is symmetric positive
+    definite)."""
+    S = s[COV:COV + 81].reshape(9, 9)[0:3, 0:3] + r * np.eye(3)
+    Si = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
             i1, i2, j1, j2 = (j + 1) % 3, (j + 2) % 3, (i + 1) % 3, (i + 2) % 3
             Si[i, j] = S[i1, j1] * S[i2, j2] - S[i1, j2] * S[i2, j1]
-    Si /= S[0, 0] * Si[0, 0] + S[0, 1] * Si[1, 0] + S[0, 2] * Si[2, 0]
-    K = _mul(P[:, 0:3], Si)
+    return Si / (S[0, 0] * Si[0, 0] + S[0, 1] * Si[1, 0] + S[0, 2] * Si[2, 0])
+
+
+@njit(cache=True)
+def _kf_correct(s: np.ndarray, z: np.ndarray, r: float) -> None:
+    """The position update, H = [I 0 0]: K = P Hᵀ (H P Hᵀ + r I)⁻¹, P ← P − K H P."""
+    P = s[COV:COV + 81].reshape(9, 9)
+    K = _mul(P[:, 0:3], _innovation_inverse(s, r))
     innovation = z - s[POS:POS + 3]
     HP = P[0:3, :].copy()
     for i in range(9):
@@ -240,6 +314,47 @@ def _correct(s: np.ndarray, z: np.ndarray, qm: np.ndarray, since: float, c: np.n
         s[GBIAS + j] -= c[C_KI] * dt * e[j]
 
 
+@njit(cache=True)
+def _gate(s: np.ndarray, z: np.ndarray, qm: np.ndarray, c: np.ndarray) -> int:
+    """-1 if the pose passes both innovation gates at state s, else the rejection reason."""
+    nu = z - s[POS:POS + 3]
+    Si = _innovation_inverse(s, c[C_POS] ** 2)
+    d2 = 0.0
+    for a in range(3):
+        for b in range(3):
+            d2 += nu[a] * Si[a, b] * nu[b]
+    if not d2 <= c[C_GATE_POS]:  # NaN fails too
+        return MOCAP_POS_GATE
+    q = _quat(s)
+    e = _qlog(_qmul((q[0], -q[1], -q[2], -q[3]), (qm[0], qm[1], qm[2], qm[3])))
+    if not math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2) <= c[C_GATE_ATT]:
+        return MOCAP_ATT_GATE
+    return -1
+
+
+@njit(cache=True)
+def _reset(s: np.ndarray, t: np.ndarray, z: np.ndarray, q: np.ndarray, n: int,
+           c: np.ndarray) -> None:
+    """The state at the newest of n poses that agree with each other: its position and
+    attitude, the velocity from the first to the last, the biases kept."""
+    ab, gb = s[ABIAS:ABIAS + 3].copy(), s[GBIAS:GBIAS + 3].copy()
+    _start(s, z[n - 1], q[n - 1], c)
+    s[VEL:VEL + 3] = (z[n - 1] - z[0]) / (t[n - 1] - t[0])
+    s[ABIAS:ABIAS + 3], s[GBIAS:GBIAS + 3] = ab, gb
+
+
+@njit(cache=True)
+def _agrees(t0: float, z0: np.ndarray, q0: np.ndarray, t: float, z: np.ndarray, q: np.ndarray,
+            c: np.ndarray) -> bool:
+    """Whether pose (t, z, q) follows (t0, z0, q0) as a vehicle can move."""
+    dt = t - t0
+    step = math.sqrt((z[0] - z0[0]) ** 2 + (z[1] - z0[1]) ** 2 + (z[2] - z0[2]) ** 2)
+    e = _qlog(_qmul((q0[0], -q0[1], -q0[2], -q0[3]), (q[0], q[1], q[2], q[3])))
+    turn = math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2)
+    return (dt > TIME_EPS and step <= c[C_SPEED] * dt + AGREE_SIGMA * math.sqrt(2.0) * c[C_POS]
+            and turn <= c[C_GYRO_FS] * dt + AGREE_RAD)
+
+
 # --- batch kernels --------------------------------------------------------------------------------
 
 @njit(cache=True)
@@ -251,33 +366,121 @@ def _finite(v: np.ndarray) -> bool:
 
 
 @njit(cache=True)
-def _imu_step(t: float, samples: np.ndarray, hist_t: np.ndarray, hist_u: np.ndarray,
-              hist_s: np.ndarray, head: np.ndarray, count: np.ndarray, has_imu: np.ndarray,
-              now: np.ndarray, c: np.ndarray, rejected: np.ndarray, scratch: np.ndarray) -> None:
+def _in_range(u: np.ndarray, c: np.ndarray) -> bool:
+    """Within the IMU's full scale: gyro (rad/s) then accelerometer (m/s²)."""
+    for k in range(3):
+        if abs(u[k]) > c[C_GYRO_FS] or abs(u[3 + k]) > c[C_ACCEL_FS]:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _in_bounds(z: np.ndarray, c: np.ndarray) -> bool:
+    for a in range(3):
+        if not c[C_PMIN + a] <= z[a] <= c[C_PMAX + a]:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _restart(i: int, t: float, u: np.ndarray, hist: tuple) -> None:
+    """The IMU chain starts over at (t, u) from the newest state, with no history before it."""
+    hist_t, hist_u, hist_s, head, count, has_imu, now = hist
+    hist_t[i, head[i]] = t
+    hist_u[i, head[i], :] = u
+    count[i], has_imu[i], now[i] = 1, True, t
+
+
+@njit(cache=True)
+def _advance(i: int, t: float, u: np.ndarray, dt: float, hist: tuple, c: np.ndarray,
+             scratch: np.ndarray) -> bool:
+    """One IMU step of dt from the newest entry to a new one at (t, u); False (nothing changed)
+    if the step gives a non-finite state."""
+    hist_t, hist_u, hist_s, head, count, has_imu, now = hist
+    h = head[i]
+    _propagate(hist_s[i, h], hist_u[i, h] if has_imu[i] else u, u, dt, c, scratch)
+    if not _finite(scratch):
+        return False
     size = hist_t.shape[1]
+    h = (h + 1) % size
+    hist_t[i, h] = t
+    hist_u[i, h, :] = u
+    hist_s[i, h, :] = scratch
+    head[i], count[i], has_imu[i], now[i] = h, min(count[i] + 1, size), True, t
+    return True
+
+
+@njit(cache=True)
+def _drop_run(i: int, run_t: np.ndarray, run_n: np.ndarray, now: np.ndarray,
+              rejected: np.ndarray) -> None:
+    """The held samples were not a new time base after all: count them rejected."""
+    if run_n[i] > 0:
+        rejected[i, IMU_FUTURE if run_t[i, 0] > now[i] else IMU_ORDER] += run_n[i]
+        run_n[i] = 0
+
+
+@njit(cache=True)
+def _reanchor(i: int, hist: tuple, run_t: np.ndarray, run_u: np.ndarray, pose_t: np.ndarray,
+              order_t: np.ndarray, c: np.ndarray, rejected: np.ndarray,
+              scratch: np.ndarray) -> None:
+    """Take the held run as the clock: ahead, a gap that passed; behind, the clock went back."""
+    now = hist[6]
+    t0, u0 = run_t[i, 0], run_u[i, 0]
+    if t0 > now[i]:
+        if not _advance(i, t0, u0, min(t0 - now[i], c[C_TIMEOUT]), hist, c, scratch):
+            _restart(i, t0, u0, hist)
+    else:
+        shift = t0 - now[i]  # the pose age is carried over to the new clock
+        pose_t[i] += shift
+        order_t[i] += shift
+        _restart(i, t0, u0, hist)
+    for k in range(1, run_t.shape[1]):
+        if not _advance(i, run_t[i, k], run_u[i, k], run_t[i, k] - run_t[i, k - 1], hist, c,
+                        scratch):
+            rejected[i, IMU_INVALID] += 1
+    rejected[i, IMU_REANCHOR] += 1
+
+
+@njit(cache=True)
+def _imu_step(t: float, samples: np.ndarray, hist: tuple, clock: np.ndarray,
+              run_t: np.ndarray, run_u: np.ndarray, run_n: np.ndarray, pose_t: np.ndarray,
+              order_t: np.ndarray, c: np.ndarray, rejected: np.ndarray,
+              scratch: np.ndarray) -> None:
+    hist_t, hist_u, hist_s, head, count, has_imu, now = hist
     for i in range(samples.shape[0]):
-        u, h = samples[i], head[i]
+        u = samples[i]
         if not (math.isfinite(t) and _finite(u)):
             rejected[i, IMU_INVALID] += 1
             continue
-        dt = t - hist_t[i, h]
-        if dt < -TIME_EPS or (has_imu[i] and dt <= TIME_EPS):
-            rejected[i, IMU_ORDER] += 1
+        if not _in_range(u, c):
+            rejected[i, IMU_RANGE] += 1
             continue
-        u_prev = hist_u[i, h] if has_imu[i] else u
-        if dt <= TIME_EPS:  # the first sample, at the start time
-            hist_u[i, h, :] = u
+        if not clock[i]:  # no time base yet: the first sample sets it
+            _restart(i, t, u, hist)
+            clock[i] = True
+            continue
+        dt = t - now[i]
+        if not has_imu[i] and abs(dt) <= TIME_EPS:  # the first sample, at the start time
+            hist_u[i, head[i], :] = u
             has_imu[i] = True
             continue
-        _propagate(hist_s[i, h], u_prev, u, dt, c, scratch)
-        if not _finite(scratch):
-            rejected[i, IMU_INVALID] += 1
+        if TIME_EPS < dt <= c[C_FUTURE]:
+            if _advance(i, t, u, dt, hist, c, scratch):
+                _drop_run(i, run_t, run_n, now, rejected)
+            else:
+                rejected[i, IMU_INVALID] += 1
             continue
-        h = (h + 1) % size
-        hist_t[i, h] = t
-        hist_u[i, h, :] = u
-        hist_s[i, h, :] = scratch
-        head[i], count[i], has_imu[i], now[i] = h, min(count[i] + 1, size), True, t
+        # Not a step on this clock: held, until it proves a new time base or is dropped.
+        n = run_n[i]
+        if n > 0 and not TIME_EPS < t - run_t[i, n - 1] <= c[C_FUTURE]:
+            _drop_run(i, run_t, run_n, now, rejected)
+            n = 0
+        run_t[i, n] = t
+        run_u[i, n, :] = u
+        run_n[i] = n + 1
+        if run_n[i] == run_t.shape[1]:
+            _reanchor(i, hist, run_t, run_u, pose_t, order_t, c, rejected, scratch)
+            run_n[i] = 0
 
 
 @njit(cache=True)
@@ -291,32 +494,84 @@ def _find(hist_t: np.ndarray, i: int, head: int, count: int, stamp: float) -> in
 
 
 @njit(cache=True)
+def _plausible_pose(stamp: float, z: np.ndarray, qm: np.ndarray, c: np.ndarray) -> int:
+    """-1 for a finite pose in bounds with a unit quaternion, else the rejection reason."""
+    norm = math.sqrt(qm[0] ** 2 + qm[1] ** 2 + qm[2] ** 2 + qm[3] ** 2)
+    if not (math.isfinite(stamp) and _finite(z) and _finite(qm)
+            and abs(norm - 1.0) <= QUAT_NORM_TOL):
+        return MOCAP_INVALID
+    return -1 if _in_bounds(z, c) else MOCAP_RANGE
+
+
+@njit(cache=True)
+def _hold_pose(i: int, stamp: float, z: np.ndarray, q: np.ndarray, held: tuple,
+               c: np.ndarray) -> bool:
+    """Hold a gated pose; True once the held poses are a run that agrees, long enough to
+    reset to."""
+    held_t, held_z, held_q, held_n = held
+    n = held_n[i]
+    if n > 0 and not _agrees(held_t[i, n - 1], held_z[i, n - 1], held_q[i, n - 1], stamp, z,
+                             q, c):
+        n = 0
+    held_t[i, n] = stamp
+    held_z[i, n, :] = z
+    held_q[i, n, :] = q
+    held_n[i] = n + 1
+    return held_n[i] == held_t.shape[1]
+
+
+@njit(cache=True)
+def _entry(i: int, stamp: float, hist: tuple, clock: np.ndarray, order_t: np.ndarray,
+           c: np.ndarray) -> tuple:
+    """(-1, steps back from the head) of the entry a pose at stamp applies to, or (reason, 0)."""
+    hist_t, head, count, now = hist[0], hist[3], hist[4], hist[6]
+    if not clock[i]:
+        return MOCAP_NO_IMU, 0
+    if stamp > now[i] + c[C_FUTURE]:
+        return MOCAP_FUTURE, 0
+    if stamp <= order_t[i] + TIME_EPS:
+        return MOCAP_ORDER, 0
+    if c[C_LAG] <= 0.0:
+        return -1, 0
+    back = _find(hist_t, i, head[i], count[i], stamp)
+    return (MOCAP_OLD, 0) if back < 0 else (-1, back)
+
+
+@njit(cache=True)
 def _mocap_step(stamp: float, position: np.ndarray, quaternion: np.ndarray, valid: np.ndarray,
-                hist_t: np.ndarray, hist_u: np.ndarray, hist_s: np.ndarray, head: np.ndarray,
-                count: np.ndarray, pose_t: np.ndarray, order_t: np.ndarray, c: np.ndarray,
-                rejected: np.ndarray) -> None:
+                hist: tuple, clock: np.ndarray, pose_t: np.ndarray, order_t: np.ndarray,
+                held: tuple, c: np.ndarray, rejected: np.ndarray) -> None:
+    hist_t, hist_u, hist_s, head, count, has_imu, now = hist
+    held_t, held_z, held_q, held_n = held
     size = hist_t.shape[1]
     for i in range(position.shape[0]):
         if not valid[i]:
             continue
         z, qm = position[i], quaternion[i]
-        norm = math.sqrt(qm[0] ** 2 + qm[1] ** 2 + qm[2] ** 2 + qm[3] ** 2)
-        if not (math.isfinite(stamp) and _finite(z) and _finite(qm) and 0.5 < norm < 2.0):
-            rejected[i, MOCAP_INVALID] += 1
+        reason, back = _plausible_pose(stamp, z, qm, c), 0
+        if reason < 0:
+            reason, back = _entry(i, stamp, hist, clock, order_t, c)
+        if reason >= 0:
+            rejected[i, reason] += 1
             continue
-        if stamp <= order_t[i] + TIME_EPS:
-            rejected[i, MOCAP_ORDER] += 1
-            continue
-        back = _find(hist_t, i, head[i], count[i], stamp) if c[C_LAG] > 0.0 else 0
-        if back < 0:
-            rejected[i, MOCAP_OLD] += 1
-            continue
-        j = (head[i] - back) % size
-        if math.isfinite(pose_t[i]):
-            _correct(hist_s[i, j], z, qm / norm, stamp - pose_t[i], c)
+        s = hist_s[i, (head[i] - back) % size]
+        q = qm / math.sqrt(qm[0] ** 2 + qm[1] ** 2 + qm[2] ** 2 + qm[3] ** 2)
+        if not math.isfinite(pose_t[i]):
+            _start(s, z, q, c)
         else:
-            _start(hist_s[i, j], z, qm / norm, c)
-        pose_t[i] = order_t[i] = stamp
+            gated = _gate(s, z, q, c)
+            if gated < 0:
+                _correct(s, z, q, stamp - pose_t[i], c)
+                held_n[i] = 0
+            else:
+                rejected[i, gated] += 1
+                if not _hold_pose(i, stamp, z, q, held, c):
+                    continue
+                _reset(s, held_t[i], held_z[i], held_q[i], held_n[i], c)
+                held_n[i] = 0
+                rejected[i, MOCAP_RESET] += 1
+        pose_t[i] = min(stamp, now[i])  # a pose stamped after the clock counts as taken at it
+        order_t[i] = stamp
         for k in range(back - 1, -1, -1):
             cur = (head[i] - k) % size
             prev = (cur - 1) % size
@@ -378,8 +633,19 @@ class StateEstimator:
         self._pose_t = np.full(n, -np.inf)  # the newest pose (or the known initial state)
         self._order_t = np.full(n, -np.inf)  # the newest accepted mocap stamp
         self._rejected = np.zeros((n, len(REJECTIONS)), dtype=np.int64)
+        self._logged = np.zeros((n, 2), dtype=np.int64)  # re-anchorings and resets logged
         self._scratch = np.empty(SIZE)
         self._ones = np.ones(n, dtype=np.bool_)
+        self._hist = (self._hist_t, self._hist_u, self._hist_s, self._head, self._count,
+                      self._has_imu, self._now)
+        # The clock: known from a start state, else set by the first IMU sample.
+        self._clock = np.full(n, initial is not None, dtype=np.bool_)
+        runs = self.config.reanchor_samples
+        self._run_t, self._run_u = np.zeros((n, runs)), np.zeros((n, runs, 6))
+        self._run_n = np.zeros(n, dtype=np.int64)
+        poses = self.config.reset_poses
+        self._held = (np.zeros((n, poses)), np.zeros((n, poses, 3)), np.zeros((n, poses, 4)),
+                      np.zeros(n, dtype=np.int64))
         if initial is not None:
             known = np.hstack([initial.position, initial.velocity, initial.euler,
                                initial.euler_rate]).astype(float)
@@ -392,8 +658,10 @@ class StateEstimator:
         if samples.shape != (self._head.shape[0], 6):
             raise ValueError(f'imu: gyro and accel must be ({self._head.shape[0]}, 3), got '
                              f'{np.shape(gyro)} and {np.shape(accel)}')
-        _imu_step(float(t), samples, self._hist_t, self._hist_u, self._hist_s, self._head,
-                  self._count, self._has_imu, self._now, self._c, self._rejected, self._scratch)
+        _imu_step(float(t), samples, self._hist, self._clock, self._run_t, self._run_u,
+                  self._run_n, self._pose_t, self._order_t, self._c, self._rejected,
+                  self._scratch)
+        self._log_events()
 
     def mocap(self, stamp: float, position: np.ndarray, quaternion: np.ndarray,
               valid: np.ndarray | None = None) -> None:
@@ -408,9 +676,23 @@ class StateEstimator:
             raise ValueError(f'mocap: position, quaternion and valid must be ({n}, 3), ({n}, 4) '
                              f'and ({n},), got {position.shape}, {quaternion.shape}, '
                              f'{valid.shape}')
-        _mocap_step(float(stamp), position, quaternion, valid,
-                    self._hist_t, self._hist_u, self._hist_s, self._head, self._count,
-                    self._pose_t, self._order_t, self._c, self._rejected)
+        _mocap_step(float(stamp), position, quaternion, valid, self._hist, self._clock,
+                    self._pose_t, self._order_t, self._held, self._c, self._rejected)
+        self._log_events()
+
+    def _log_events(self) -> None:
+        """Log each re-anchoring of the IMU clock and each reset to the mocap pose."""
+        events = self._rejected[:, [IMU_REANCHOR, MOCAP_RESET]]
+        if np.array_equal(events, self._logged):
+            return
+        for column, what in enumerate(('IMU clock re-anchored on a run of consistent samples',
+                                       'state reset to a run of agreeing, gated poses')):
+            rows = np.flatnonzero(events[:, column] != self._logged[:, column])
+            if len(rows):
+                log.warning('estimator: %s at t = %.6f s (vehicles %s; %d so far)', what,
+                            float(self._now[rows[0]]), rows[:8].tolist(),
+                            int(events[rows, column].sum()))
+        self._logged[:] = events
 
     def state(self) -> VehicleState:
         """The estimate at the newest IMU time."""
@@ -445,7 +727,9 @@ class StateEstimator:
 
     @property
     def rejected(self) -> dict[str, np.ndarray]:
-        """Per reason in :data:`REJECTIONS`, (N,) counts of rejected inputs."""
+        """Per reason in :data:`REJECTIONS`, (N,) counts of rejected inputs (an IMU sample held
+        as a possible new time base counts once it is dropped), and of the re-anchorings and
+        resets."""
         return {name: self._rejected[:, k].copy() for k, name in enumerate(REJECTIONS)}
 
     def _newest(self) -> np.ndarray:

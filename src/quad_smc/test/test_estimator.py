@@ -12,7 +12,7 @@ import pytest
 from quad_core.airframe import Airframe, load_airframe
 from quad_core.config import ConfigError, parse
 from quad_core.mixer import allocation_matrix
-from quad_core.rotation import quat_from_euler
+from quad_core.rotation import body_rates_from_euler, quat_from_euler
 from quad_core.types import VehicleState
 from quad_sim import params
 from quad_sim.plant import ROTOR, Plant
@@ -372,8 +372,10 @@ def test_batch_rows_match_single_vehicle_runs():
     for i, est in enumerate(alone):
         np.testing.assert_array_equal(_rows(batch.state())[i], _rows(est.state())[0])
         assert batch.pose_age_s[i] == est.pose_age_s[0]
+        assert batch.stale[i] == est.stale[0]
+        assert {k: v[i] for k, v in batch.rejected.items()} == \
+            {k: v[0] for k, v in est.rejected.items()}
     assert list(batch.rejected['imu_invalid']) == [0, 1, 0]
-    assert list(batch.stale) == [False, False, False]
 
 
 def test_wrong_shapes_are_refused():
@@ -393,3 +395,287 @@ def test_config_is_validated():
         parse(EstimatorConfig, {'history_length': 1}, 'est.yaml')
     with pytest.raises(ConfigError, match='position_noise_m'):
         parse(EstimatorConfig, {'position_noise_m': 0}, 'est.yaml')
+
+
+# --- hostile inputs: time, plausibility, gating, reset (issue 10) -------------------------------
+
+class Motion:
+    """An analytic rigid-body motion with its exact IMU and pose: a 1 m circle at 1 rad/s with
+    a climb wobble, rolling ±0.15 rad, pitching ±0.1 rad and turning 0.4 rad/s; noise as the
+    default sensors (Vicon 0.5 mm and 2 mrad, ADIS16448 7.6 mrad/s and 0.089 m/s²) when seeded."""
+
+    IMU_HZ, MOCAP_HZ, LATENCY_S = 500.0, 100.0, 0.01
+
+    def __init__(self, seed: int | None = 0) -> None:
+        self.rng = np.random.default_rng(seed) if seed is not None else None
+
+    @staticmethod
+    def _euler(t: float) -> tuple[np.ndarray, np.ndarray]:
+        euler = np.array([0.15 * np.sin(1.3 * t), 0.1 * np.sin(0.9 * t), 0.4 * t])
+        rate = np.array([0.15 * 1.3 * np.cos(1.3 * t), 0.1 * 0.9 * np.cos(0.9 * t), 0.4])
+        return euler, rate
+
+    def truth(self, t: float) -> np.ndarray:
+        """(12,) position, velocity, Euler angles and Euler rates at t."""
+        p = np.array([np.cos(t), np.sin(t), 1.0 + 0.2 * np.sin(0.5 * t)])
+        v = np.array([-np.sin(t), np.cos(t), 0.1 * np.cos(0.5 * t)])
+        euler, rate = self._euler(t)
+        return np.hstack([p, v, euler, rate])
+
+    def _noise(self, sigma: float, n: int) -> np.ndarray:
+        return np.zeros(n) if self.rng is None else sigma * self.rng.standard_normal(n)
+
+    def imu(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        euler, rate = self._euler(t)
+        q = quat_from_euler(*euler)
+        a = np.array([-np.cos(t), -np.sin(t), -0.05 * np.sin(0.5 * t)])
+        R = _rotation(q)
+        gyro = np.array(body_rates_from_euler(*euler[:2], *rate)) + self._noise(7.6e-3, 3)
+        accel = R.T @ (a + np.array([0.0, 0.0, PELICAN.gravity_m_s2])) + self._noise(0.089, 3)
+        return gyro[None, :], accel[None, :]
+
+    def pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        x = self.truth(t)
+        q = np.array(quat_from_euler(*(x[6:9] + self._noise(2e-3, 3))))
+        return (x[0:3] + self._noise(5e-4, 3))[None, :], q[None, :]
+
+    def stream(self, duration: float):
+        """('imu', t, gyro, accel) and ('pose', stamp, position, quaternion) in arrival order,
+        the pose captured at stamp and delivered LATENCY_S later."""
+        period = round(self.IMU_HZ / self.MOCAP_HZ)
+        lag = round(self.LATENCY_S * self.IMU_HZ)
+        for k in range(round(duration * self.IMU_HZ)):
+            t = k / self.IMU_HZ
+            yield ('imu', t, *self.imu(t))
+            if k >= lag and (k - lag) % period == 0:
+                stamp = (k - lag) / self.IMU_HZ
+                yield ('pose', stamp, *self.pose(stamp))
+
+
+def _rotation(q: tuple) -> np.ndarray:
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def _start(motion: Motion, config: EstimatorConfig = DEFAULT) -> StateEstimator:
+    x = motion.truth(0.0)
+    return StateEstimator(config, 1, PELICAN.gravity_m_s2, 0.0, VehicleState(
+        x[None, 0:3], x[None, 3:6], x[None, 6:9], x[None, 9:12]))
+
+
+def _apply(est: StateEstimator, item: tuple) -> None:
+    kind, t, a, b = item
+    (est.imu if kind == 'imu' else est.mocap)(t, a, b)
+
+
+def _error(est: StateEstimator, motion: Motion) -> tuple[float, float, float]:
+    """Position (m), velocity (m/s) and attitude (rad) error of the estimate at its time."""
+    err = _rows(est.state())[0] - motion.truth(float(est.time_s[0]))
+    err[8] = (err[8] + np.pi) % (2 * np.pi) - np.pi
+    return (float(np.linalg.norm(err[POS])), float(np.linalg.norm(err[VEL])),
+            float(np.linalg.norm(err[EUL])))
+
+
+def _fly_with(inject, duration: float = 3.0, config: EstimatorConfig = DEFAULT,
+              seed: int | None = 0) -> tuple[StateEstimator, Motion, list]:
+    """The genuine stream with ``inject(est, item)`` called before each item (it may feed bad
+    inputs and return False to drop the item); (t, age, stale, errors) after every IMU item."""
+    motion = Motion(seed)
+    est, trace = _start(motion, config), []
+    for item in motion.stream(duration):
+        if inject(est, item) is not False:
+            _apply(est, item)
+        if item[0] == 'imu':
+            trace.append((item[1], float(est.pose_age_s[0]), bool(est.stale[0]),
+                          _error(est, motion)))
+    return est, motion, trace
+
+
+def test_the_analytic_motion_is_estimated_to_the_sensor_noise():
+    """The fixture of the hostile-input tests: on the clean stream the estimate is within 1 mm,
+    10 mm/s and 3 mrad from 0.5 s on (measured 0.7 mm, 6.6 mm/s, 1.3 mrad), nothing rejected."""
+    est, _, trace = _fly_with(lambda est, item: None)
+    errors = np.array([e for t, *_, e in trace if t >= 0.5])
+    assert errors[:, 0].max() < 1e-3 and errors[:, 1].max() < 0.01 and errors[:, 2].max() < 3e-3
+    assert all(v[0] == 0 for v in est.rejected.values())
+
+
+def test_one_future_stamped_imu_sample_is_rejected_and_the_stream_goes_on():
+    """One IMU sample stamped +1e6 s (finding 1: every later sample was "out of order", the
+    estimate frozen): it is held, dropped when the genuine stream goes on, counted once, and the
+    estimate is the one of a twin that never saw it."""
+    def inject(est, item):
+        if item[0] == 'imu' and item[1] == 1.0:
+            est.imu(item[1] + 1e6, *item[2:])
+    dirty, motion, trace = _fly_with(inject, seed=None)
+    clean, _, _ = _fly_with(lambda est, item: None, seed=None)
+    assert dirty.time_s[0] == clean.time_s[0] == 3.0 - 1 / Motion.IMU_HZ
+    np.testing.assert_array_equal(_rows(dirty.state()), _rows(clean.state()))
+    assert dirty.rejected['imu_future'][0] == 1
+    assert sum(v[0] for v in dirty.rejected.values()) == 1
+
+
+def test_a_burst_of_future_imu_stamps_costs_the_burst_only():
+    """Twenty samples stamped each +1e6 s plus its own time (consistent with each other: taken
+    as a new clock after five), then the genuine stream: back on its clock after five samples,
+    the pose age never negative, and within 1 cm and 0.1 m/s of the truth 0.2 s on."""
+    def inject(est, item):
+        if item[0] == 'imu' and 1.0 <= item[1] < 1.04:
+            est.imu(item[1] + 1e6, *item[2:])
+            return False
+    est, motion, trace = _fly_with(inject)
+    assert est.rejected['imu_reanchored'][0] == 2  # to the bad clock, and back
+    assert min(age for _, age, _, _ in trace) >= 0.0
+    after = [e for t, _, _, e in trace if t >= 1.24]
+    assert max(e[0] for e in after) < 0.01 and max(e[1] for e in after) < 0.1
+    assert abs(est.time_s[0] - (3.0 - 1 / Motion.IMU_HZ)) < 1e-9
+
+
+def test_dropped_imu_samples_and_a_real_gap_are_taken():
+    """20 ms of lost IMU samples (inside max_future_s) are one step; a 0.2 s IMU outage (poses
+    still coming) is taken once five samples after it agree: nothing is lost but the gap, and the
+    estimate is back within 1 cm and 0.1 m/s 0.2 s after it. (A pose captured inside the gap is
+    applied at the IMU sample before it; the motion in between may fail the gate.)"""
+    def short(est, item):
+        return not (item[0] == 'imu' and 1.0 < item[1] < 1.02)
+
+    def long(est, item):
+        return not (item[0] == 'imu' and 1.0 < item[1] < 1.2)
+    est, _, trace = _fly_with(short)
+    assert est.rejected['mocap_position_gate'][0] <= 1  # the pose captured at 1.01 s
+    assert sum(v[0] for v in est.rejected.values()) == est.rejected['mocap_position_gate'][0]
+    assert max(e[0] for t, *_, e in trace if t >= 0.5) < 1e-3
+    est, _, trace = _fly_with(long)
+    assert est.rejected['imu_reanchored'][0] == 1
+    assert est.rejected['imu_future'][0] == 0 and est.rejected['imu_out_of_order'][0] == 0
+    after = [e for t, _, _, e in trace if t >= 1.4]
+    assert max(e[0] for e in after) < 0.01 and max(e[1] for e in after) < 0.1
+    assert not any(stale for t, _, stale, _ in trace if t >= 1.4)
+
+
+def test_a_clock_that_goes_back_is_followed():
+    """Every stamp (IMU and pose) 100 s earlier from t = 1 s on, as a restarted clock: the
+    estimator re-anchors after five samples, carries the pose age over, takes the poses again
+    and stays on the truth."""
+    def inject(est, item):
+        if item[1] >= 1.0:
+            _apply(est, (item[0], item[1] - 100.0, *item[2:]))
+            return False
+    est, motion, trace = _fly_with(inject)
+    assert est.rejected['imu_reanchored'][0] == 1
+    assert est.time_s[0] == pytest.approx(3.0 - 1 / Motion.IMU_HZ - 100.0)
+    assert min(age for _, age, _, _ in trace) >= 0.0
+    assert not any(stale for *_, stale, _ in trace)
+    state = _rows(est.state())[0]
+    truth = motion.truth(float(est.time_s[0]) + 100.0)
+    assert np.linalg.norm(state[POS] - truth[POS]) < 1e-3
+
+
+def test_a_future_stamped_pose_is_rejected_and_the_pose_age_never_goes_negative():
+    """A pose stamped +1 h (finding 1: the age went negative, "stale" never fired): rejected,
+    counted, the genuine poses still taken; a pose stamped 20 ms ahead counts as taken now
+    (age 0, not −0.02); and when the poses stop, stale fires after stale_timeout_s."""
+    def inject(est, item):
+        if item[0] == 'pose' and item[1] == 1.0:
+            est.mocap(item[1] + 3600.0, *item[2:])
+        if item[0] == 'pose' and item[1] >= 2.0:
+            return False
+    est, motion, trace = _fly_with(inject)
+    assert min(age for _, age, _, _ in trace) >= 0.0
+    stale_from = min(t for t, _, stale, _ in trace if stale)
+    assert stale_from == pytest.approx(1.99 + DEFAULT.stale_timeout_s + 1 / Motion.IMU_HZ,
+                                       abs=1e-9)
+    assert est.rejected['mocap_future'][0] == 1
+    assert sum(v[0] for v in est.rejected.values()) == 1
+    ahead = _start(motion)
+    ahead.imu(0.002, *motion.imu(0.002))
+    ahead.mocap(0.022, *motion.pose(0.002))  # stamped 20 ms ahead
+    assert ahead.pose_age_s[0] == 0.0 and ahead.rejected['mocap_future'][0] == 0
+
+
+@pytest.mark.parametrize('fault, reason', [
+    ('accel 1e300', 'imu_out_of_range'), ('accel -19 g', 'imu_out_of_range'),
+    ('gyro 1001 deg/s', 'imu_out_of_range'), ('pose at 1e300 m', 'mocap_out_of_range'),
+    ('pose 101 m away', 'mocap_out_of_range'), ('quaternion of norm 1.5', 'mocap_invalid'),
+    ('pose 0.1 m away', 'mocap_position_gate'), ('pose 50 m away', 'mocap_position_gate'),
+    ('attitude 0.5 rad away', 'mocap_attitude_gate')])
+def test_finite_absurd_values_never_enter_the_estimate(fault, reason):
+    """Finding 3 (one 1e300 m pose left the position at 6e292 m): beyond the IMU's full scale,
+    outside the pose bounds, or failing an innovation gate, a finite value is rejected and
+    counted, and the estimate is the one of a twin that never saw it."""
+    def inject(est, item):
+        if item[1] != 1.0:
+            return
+        kind, t, a, b = item
+        a, b = a.copy(), b.copy()
+        if (kind == 'imu') != fault.startswith(('accel', 'gyro')):
+            return
+        if kind == 'imu':
+            value = {'accel 1e300': 1e300, 'accel -19 g': -19 * 9.80665,
+                     'gyro 1001 deg/s': np.radians(1001)}[fault]
+            (b if fault.startswith('accel') else a)[0, 1] = value
+            est.imu(t + 1e-3, a, b)
+        else:
+            if fault == 'quaternion of norm 1.5':
+                b *= 1.5
+            elif fault == 'attitude 0.5 rad away':
+                b = _qmul_np(b[0], quat_from_euler(0.5, 0.0, 0.0))[None, :]
+            else:
+                a[0, 0] += {'pose at 1e300 m': 1e300, 'pose 101 m away': 101.0,
+                            'pose 0.1 m away': 0.1, 'pose 50 m away': 50.0}[fault]
+            est.mocap(t + 1e-3, a, b)
+    dirty, _, _ = _fly_with(inject, seed=None)
+    clean, _, _ = _fly_with(lambda est, item: None, seed=None)
+    np.testing.assert_array_equal(_rows(dirty.state()), _rows(clean.state()))
+    assert dirty.rejected[reason][0] == 1
+    assert sum(v[0] for v in dirty.rejected.values()) == 1
+
+
+def _qmul_np(a, b) -> np.ndarray:
+    return np.array([a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+                     a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+                     a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+                     a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]])
+
+
+def test_a_bad_first_pose_is_left_after_five_agreeing_poses():
+    """Starting from a first pose 40 m off (no start state): the genuine poses fail the gate,
+    and the fifth that agree with each other reset the state to them, counted: within 1 cm and
+    0.1 m/s of the truth 0.1 s after the first genuine pose."""
+    motion = Motion(0)
+    est = StateEstimator(DEFAULT, 1, PELICAN.gravity_m_s2)
+    first = True
+    for item in motion.stream(2.0):
+        if item[0] == 'pose' and first:
+            position, quaternion = item[2].copy(), item[3]
+            position[0, 0] += 40.0
+            est.mocap(item[1], position, quaternion)
+            first = False
+            continue
+        _apply(est, item)
+        if item[0] == 'imu' and item[1] >= 0.11 + 0.1:
+            p, v, _ = _error(est, motion)
+            assert p < 0.01 and v < 0.1, (item[1], p, v)
+    assert est.rejected['mocap_reset'][0] == 1
+    assert est.rejected['mocap_position_gate'][0] == DEFAULT.reset_poses
+
+
+def test_the_estimate_resets_to_a_jumped_mocap_frame():
+    """The mocap frame moves 1 m for good (a re-calibration): after five gated poses that agree
+    the state follows the poses, once."""
+    def inject(est, item):
+        if item[0] == 'pose' and item[1] >= 1.0:
+            est.mocap(item[1], item[2] + np.array([1.0, 0.0, 0.0]), item[3])
+            return False
+    est, motion, _ = _fly_with(inject)
+    assert est.rejected['mocap_reset'][0] == 1
+    assert est.rejected['mocap_position_gate'][0] == DEFAULT.reset_poses
+    shifted = _rows(est.state())[0][POS] - np.array([1.0, 0.0, 0.0])
+    assert np.linalg.norm(shifted - motion.truth(float(est.time_s[0]))[POS]) < 2e-3
+
+
+def test_the_pose_bounds_must_be_a_box():
+    with pytest.raises(ConfigError, match=r'pose_max_m\[2\]: must be above pose_min_m\[2\]'):
+        parse(EstimatorConfig, {'pose_min_m': [0, 0, 5], 'pose_max_m': [1, 1, 5]}, 'est.yaml')
