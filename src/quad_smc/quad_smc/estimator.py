@@ -8,7 +8,8 @@
   cannot follow it through attitude changes.
 - Attitude: the gyro integrated on the quaternion (trapezoidal rate), pulled towards each mocap
   attitude by a complementary filter that also estimates the gyro bias (Mahony et al., IEEE TAC
-  2008: q̇ = ½ q ⊗ (ω − b̂ + k_p e), b̂̇ = −k_i e, e the attitude error).
+  2008: q̇ = ½ q ⊗ (ω − b̂ + k_p e), b̂̇ = −k_i e, e the attitude error, its length capped at
+  ``BIAS_LEARN_RAD`` for the bias).
 - Euler rates: W(φ, θ)⁻¹ (ω − b̂) (:func:`quad_core.rotation.euler_rates_from_body`).
 - Latency: every IMU step is kept in a ring buffer; a pose is applied at its capture time and the
   buffer re-propagated to now with the stored IMU samples, so a late pose costs no lag.
@@ -25,8 +26,9 @@ Trust (every rejection is counted in :attr:`StateEstimator.rejected`, by reason)
   last) re-anchor the clock on them: ahead, as a gap that passed (integrated over at most
   ``stale_timeout_s``); behind, as a clock that went back (the pose age is carried over). So a
   lone future or past stamp never becomes "now", and neither a real gap nor a restarted clock
-  locks the stream out. A pose stamped beyond ``max_future_s`` of the clock is rejected, and the
-  pose age never goes negative: a pose stamped after the clock counts as taken at it.
+  locks the stream out. A pose stamped beyond ``max_future_s`` of the clock is rejected; one
+  stamped after the clock counts as taken at it, so the pose age never goes negative and no
+  later genuine pose is "out of order" because of it.
 - Innovation gating: each pose is tested against the estimate it is applied to: the position
   innovation ν with its covariance S = P_pp + R by the chi-square test νᵀ S⁻¹ ν ≤
   ``position_gate_chi2`` (3 degrees of freedom; PX4's EKF2 gates external vision alike), and the
@@ -77,6 +79,11 @@ QUAT_NORM_TOL = 0.01
 #: and this angle (mocap attitude noise and the turn between frames).
 AGREE_SIGMA, AGREE_RAD = 6.0, 0.05
 STANDARD_GRAVITY = 9.80665
+#: The gyro bias learns from at most this attitude error: a bias is slow and small (the
+#: ADIS16448's turn-on bias is 8.7 mrad/s, 2 mrad of error at k_p = 5/s; genuine poses err by
+#: at most 19 mrad), so a larger error is a transient (say, after bad IMU samples) that must not
+#: be integrated into the bias.
+BIAS_LEARN_RAD = 0.02
 
 log = logging.getLogger(__name__)
 
@@ -122,7 +129,7 @@ class EstimatorConfig:
     #: latency and ±8 N impulses).
     position_gate_chi2: float = spec(50.0, low=0.0, low_open=True)
     #: Gate on the attitude innovation angle (genuine streams: at most 10 mrad, 19 stressed).
-    attitude_gate_rad: float = spec(0.2, low=0.0, low_open=True, high=math.pi, unit='rad')
+    attitude_gate_rad: float = spec(0.1, low=0.0, low_open=True, high=math.pi, unit='rad')
     #: Gated poses in a row, agreeing with each other, after which the state resets to them.
     reset_poses: int = spec(5, low=2, high=1000)
     #: The fastest the vehicle moves, for gated poses to agree with each other.
@@ -310,8 +317,10 @@ def _correct(s: np.ndarray, z: np.ndarray, qm: np.ndarray, since: float, c: np.n
     dt = min(since, c[C_TIMEOUT])
     k = min(1.0, c[C_KP] * dt)
     _set_quat(s, _qmul(q, _qexp(k * e[0], k * e[1], k * e[2])))
+    angle = math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2)
+    learn = min(1.0, BIAS_LEARN_RAD / angle) if angle > 0.0 else 1.0
     for j in range(3):
-        s[GBIAS + j] -= c[C_KI] * dt * e[j]
+        s[GBIAS + j] -= c[C_KI] * dt * learn * e[j]
 
 
 @njit(cache=True)
@@ -570,8 +579,9 @@ def _mocap_step(stamp: float, position: np.ndarray, quaternion: np.ndarray, vali
                 _reset(s, held_t[i], held_z[i], held_q[i], held_n[i], c)
                 held_n[i] = 0
                 rejected[i, MOCAP_RESET] += 1
-        pose_t[i] = min(stamp, now[i])  # a pose stamped after the clock counts as taken at it
-        order_t[i] = stamp
+        # A pose stamped after the clock counts as taken at it: the age is never negative, and
+        # it holds no genuine pose off as out of order.
+        pose_t[i] = order_t[i] = min(stamp, now[i])
         for k in range(back - 1, -1, -1):
             cur = (head[i] - k) % size
             prev = (cur - 1) % size

@@ -4,10 +4,14 @@ compensation, dropouts and staleness, rejection of bad inputs, Euler rates, batc
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from quad_core.airframe import Airframe, load_airframe
 from quad_core.config import ConfigError, parse
@@ -87,6 +91,8 @@ class Flight:
 
 
 DEFAULT = EstimatorConfig()
+#: The reasons that count rejected inputs (the others count re-anchorings and resets).
+INPUTS = tuple(r for r in REJECTIONS if r not in ('imu_reanchored', 'mocap_reset'))
 
 
 def fly(sensing: Sensing = REALISTIC, config: EstimatorConfig = DEFAULT,
@@ -184,7 +190,8 @@ def _feed(est: StateEstimator, readings) -> None:
 def test_latency_compensation_reduces_error(latency):
     """With a 20 / 40 ms late mocap, applying each pose at its capture time and re-propagating
     cuts the position and velocity errors at least tenfold against applying it on arrival
-    (measured at 40 ms: 0.47 mm against 48 mm, 0.0038 m/s against 0.16 m/s)."""
+    (measured at 40 ms: 0.47 mm against 46 mm, 0.0038 m/s against 0.15 m/s; uncompensated, the
+    40 ms lag fails the innovation gate on 10 poses, and 2 resets to the poses follow)."""
     sensing = dataclasses.replace(REALISTIC, mocap=MocapConfig(latency_s=latency))
     on = fly(sensing, EstimatorConfig(), duration=3.0)
     off = fly(sensing, EstimatorConfig(latency_compensation=False), duration=3.0)
@@ -478,18 +485,25 @@ def _error(est: StateEstimator, motion: Motion) -> tuple[float, float, float]:
             float(np.linalg.norm(err[EUL])))
 
 
+@functools.cache
+def _genuine(seed: int | None, duration: float) -> tuple:
+    return tuple(Motion(seed).stream(duration))
+
+
 def _fly_with(inject, duration: float = 3.0, config: EstimatorConfig = DEFAULT,
               seed: int | None = 0) -> tuple[StateEstimator, Motion, list]:
     """The genuine stream with ``inject(est, item)`` called before each item (it may feed bad
-    inputs and return False to drop the item); (t, age, stale, errors) after every IMU item."""
+    inputs and return False to drop the item); (t, age, stale, errors, inputs rejected so far)
+    after every IMU item."""
     motion = Motion(seed)
     est, trace = _start(motion, config), []
-    for item in motion.stream(duration):
+    for item in _genuine(seed, duration):
         if inject(est, item) is not False:
             _apply(est, item)
         if item[0] == 'imu':
+            rejected = est.rejected
             trace.append((item[1], float(est.pose_age_s[0]), bool(est.stale[0]),
-                          _error(est, motion)))
+                          _error(est, motion), sum(int(rejected[k][0]) for k in INPUTS)))
     return est, motion, trace
 
 
@@ -497,7 +511,7 @@ def test_the_analytic_motion_is_estimated_to_the_sensor_noise():
     """The fixture of the hostile-input tests: on the clean stream the estimate is within 1 mm,
     10 mm/s and 3 mrad from 0.5 s on (measured 0.7 mm, 6.6 mm/s, 1.3 mrad), nothing rejected."""
     est, _, trace = _fly_with(lambda est, item: None)
-    errors = np.array([e for t, *_, e in trace if t >= 0.5])
+    errors = np.array([e for t, *_, e, _ in trace if t >= 0.5])
     assert errors[:, 0].max() < 1e-3 and errors[:, 1].max() < 0.01 and errors[:, 2].max() < 3e-3
     assert all(v[0] == 0 for v in est.rejected.values())
 
@@ -527,8 +541,8 @@ def test_a_burst_of_future_imu_stamps_costs_the_burst_only():
             return False
     est, motion, trace = _fly_with(inject)
     assert est.rejected['imu_reanchored'][0] == 2  # to the bad clock, and back
-    assert min(age for _, age, _, _ in trace) >= 0.0
-    after = [e for t, _, _, e in trace if t >= 1.24]
+    assert min(age for _, age, *_ in trace) >= 0.0
+    after = [e for t, _, _, e, _ in trace if t >= 1.24]
     assert max(e[0] for e in after) < 0.01 and max(e[1] for e in after) < 0.1
     assert abs(est.time_s[0] - (3.0 - 1 / Motion.IMU_HZ)) < 1e-9
 
@@ -546,13 +560,13 @@ def test_dropped_imu_samples_and_a_real_gap_are_taken():
     est, _, trace = _fly_with(short)
     assert est.rejected['mocap_position_gate'][0] <= 1  # the pose captured at 1.01 s
     assert sum(v[0] for v in est.rejected.values()) == est.rejected['mocap_position_gate'][0]
-    assert max(e[0] for t, *_, e in trace if t >= 0.5) < 1e-3
+    assert max(e[0] for t, *_, e, _ in trace if t >= 0.5) < 1e-3
     est, _, trace = _fly_with(long)
     assert est.rejected['imu_reanchored'][0] == 1
     assert est.rejected['imu_future'][0] == 0 and est.rejected['imu_out_of_order'][0] == 0
-    after = [e for t, _, _, e in trace if t >= 1.4]
+    after = [e for t, _, _, e, _ in trace if t >= 1.4]
     assert max(e[0] for e in after) < 0.01 and max(e[1] for e in after) < 0.1
-    assert not any(stale for t, _, stale, _ in trace if t >= 1.4)
+    assert not any(stale for t, _, stale, *_ in trace if t >= 1.4)
 
 
 def test_a_clock_that_goes_back_is_followed():
@@ -566,8 +580,8 @@ def test_a_clock_that_goes_back_is_followed():
     est, motion, trace = _fly_with(inject)
     assert est.rejected['imu_reanchored'][0] == 1
     assert est.time_s[0] == pytest.approx(3.0 - 1 / Motion.IMU_HZ - 100.0)
-    assert min(age for _, age, _, _ in trace) >= 0.0
-    assert not any(stale for *_, stale, _ in trace)
+    assert min(age for _, age, *_ in trace) >= 0.0
+    assert not any(stale for _, _, stale, *_ in trace)
     state = _rows(est.state())[0]
     truth = motion.truth(float(est.time_s[0]) + 100.0)
     assert np.linalg.norm(state[POS] - truth[POS]) < 1e-3
@@ -583,8 +597,8 @@ def test_a_future_stamped_pose_is_rejected_and_the_pose_age_never_goes_negative(
         if item[0] == 'pose' and item[1] >= 2.0:
             return False
     est, motion, trace = _fly_with(inject)
-    assert min(age for _, age, _, _ in trace) >= 0.0
-    stale_from = min(t for t, _, stale, _ in trace if stale)
+    assert min(age for _, age, *_ in trace) >= 0.0
+    stale_from = min(t for t, _, stale, *_ in trace if stale)
     assert stale_from == pytest.approx(1.99 + DEFAULT.stale_timeout_s + 1 / Motion.IMU_HZ,
                                        abs=1e-9)
     assert est.rejected['mocap_future'][0] == 1
@@ -679,3 +693,74 @@ def test_the_estimate_resets_to_a_jumped_mocap_frame():
 def test_the_pose_bounds_must_be_a_box():
     with pytest.raises(ConfigError, match=r'pose_max_m\[2\]: must be above pose_min_m\[2\]'):
         parse(EstimatorConfig, {'pose_min_m': [0, 0, 5], 'pose_max_m': [1, 1, 5]}, 'est.yaml')
+
+
+# --- property: any finite lie, and the genuine stream is followed again -------------------------
+
+#: After the last bad input, no genuine input is rejected from ACCEPTED_S on, and from
+#: RECOVERY_S on the estimate is within these of the truth and not stale (README "Trust in its
+#: inputs").
+ACCEPTED_S, RECOVERY_S, RECOVERED_M, RECOVERED_M_S, RECOVERED_RAD = 0.15, 0.5, 0.01, 0.1, 0.02
+EXTREMES = st.one_of(st.sampled_from([1e300, -1e300, 1e6, -1e6, 1e3, -1e3, 30.0, -30.0, 0.0,
+                                      5e-324, 1.7976931348623157e308]),
+                     st.floats(allow_nan=False, allow_infinity=False))
+SHIFTS = st.sampled_from([1e300, -1e300, 1e6, -1e6, 3600.0, -3600.0, 1.0, -1.0, 0.06, -0.06,
+                          0.02, 0.0])
+FAULT = st.fixed_dictionaries({
+    'sensor': st.sampled_from(['imu', 'pose']),
+    'start_s': st.floats(1.0, 1.5),
+    'count': st.integers(1, 30),  # samples of that sensor in a row
+    'replace': st.booleans(),  # instead of the genuine samples, or beside them
+    'field': st.integers(0, 6),  # gyro, accel / position, quaternion component
+    'value': st.none() | EXTREMES,
+    'shift_s': SHIFTS,
+    'scatter': st.booleans(),  # the shift grows per sample: stamps inconsistent with each other
+})
+
+
+def _corrupt(item: tuple, fault: dict, k: int) -> tuple:
+    kind, t, a, b = item
+    a, b = a.copy(), b.copy()
+    if fault['value'] is not None:
+        field = fault['field'] % (6 if kind == 'imu' else 7)
+        target, index = (a, field) if field < 3 else (b, field - 3)
+        target[0, index] = fault['value']
+    return kind, t + fault['shift_s'] * (k + 1 if fault['scatter'] else 1), a, b
+
+
+@settings(max_examples=50, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(faults=st.lists(FAULT, min_size=1, max_size=3))
+def test_after_any_finite_lie_the_genuine_stream_is_followed_again(faults):
+    """Random finite extremes (±1e300, huge and tiny numbers), future and past stamps (one
+    clock or scattered), alone or in bursts of up to 30 samples, beside or instead of a genuine
+    IMU and pose stream: nothing non-finite, the pose age never negative, no genuine input
+    rejected ACCEPTED_S after the last bad one, and from RECOVERY_S on the estimate within
+    RECOVERED_M, RECOVERED_M_S and RECOVERED_RAD of the truth and not stale (700 further
+    random runs: accepted again within 0.12 s, and at most 6.6 mm, 77 mm/s and 2.2 mrad)."""
+    seen = {'imu': 0, 'pose': 0}
+    last_bad = [0.0]
+
+    def inject(est, item):
+        kind, t = item[0], item[1]
+        k = seen[kind]
+        seen[kind] += 1
+        keep = True
+        for fault in faults:
+            first = round(fault['start_s'] * (Motion.IMU_HZ if kind == 'imu' else
+                                              Motion.MOCAP_HZ))
+            if fault['sensor'] == kind and first <= k < first + fault['count']:
+                _apply(est, _corrupt(item, fault, k - first))
+                last_bad[0] = max(last_bad[0], t)
+                keep = keep and not fault['replace']
+        return keep
+
+    est, motion, trace = _fly_with(inject, duration=2.4)  # the last bad input at 1.8 s at most
+    accepted = [rejected for t, *_, rejected in trace if t >= last_bad[0] + ACCEPTED_S]
+    assert accepted[0] == accepted[-1], 'genuine inputs rejected after the bad ones'
+    for t, age, stale, (p, v, a), _ in trace:
+        assert age >= 0.0, (t, age)
+        assert math.isfinite(p) and math.isfinite(v) and math.isfinite(a), t
+        if t >= last_bad[0] + RECOVERY_S:
+            assert p < RECOVERED_M and v < RECOVERED_M_S and a < RECOVERED_RAD and not stale, \
+                (t, last_bad[0], p, v, a, stale, {k: int(x[0]) for k, x in est.rejected.items()})

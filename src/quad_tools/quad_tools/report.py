@@ -112,7 +112,8 @@ def check_output(out: Path, marker: str | None = 'report.json') -> None:
     With ``marker`` None, ``out`` is a folder runs are added to: any folder will do."""
     try:
         if out.is_symlink() or (out.exists() and not out.is_dir()):
-            raise ConfigError(f'--out {out}: is a file, not a folder; refusing to replace it')
+            kind = 'a link' if out.is_symlink() else 'a file'
+            raise ConfigError(f'--out {out}: is {kind}, not a folder; refusing to replace it')
         if (marker is not None and out.is_dir() and any(out.iterdir())
                 and not (out / marker).is_file()):
             raise ConfigError(f'--out {out}: exists and is not a previous run (no {marker}); '
