@@ -1,14 +1,23 @@
 """Mocap pose conditioning: reject bad samples, gate outliers, tell when the stream is stale.
 
-Pure (no ROS), so every input source shares it: PoseStamped now, VICON UDP, CSV replay and
-MAVLink later. A source hands each sample to :meth:`PoseConditioner.condition` with its capture
+Pure (no ROS), so every input source shares it: PoseStamped, VICON UDP, file replay and
+MAVLink. A source hands each sample to :meth:`PoseConditioner.condition` with its capture
 stamp (or ``None`` when it has none: then ``received − latency_s`` is used) and the time it was
 received, on the clock that :meth:`PoseConditioner.stale` is later asked with.
 
-Checks, in order, each rejection counted: non-finite values; a quaternion whose norm is off 1 by
-more than :data:`QUATERNION_TOLERANCE` (closer ones are renormalised); a stamp not after the last
-accepted one; a jump from the last accepted pose faster than ``max_speed_m_s``. The speed gate
-heals by itself: a real jump is accepted once enough stamp time has passed to make it plausible.
+Checks, in order, each rejection counted by its reason: non-finite values; a quaternion whose
+norm is off 1 by more than :data:`QUATERNION_TOLERANCE` (closer ones are renormalised); a
+coordinate beyond ``max_position_m``; a stamp more than ``max_future_s`` after the receive
+time; a stamp not after the last accepted one; a jump from the last accepted pose faster than
+``max_speed_m_s``.
+
+A track never locks out. The first plausible pose starts it at once (the simulator's lockstep
+waits on it). A pose refused only for its order or its speed is kept as a candidate: when
+``reacquire_poses`` of them in a row agree with each other (in order, at a plausible speed), the
+track moves to them, counted as ``reacquired``. So after a bad first pose, a pose stamped
+ahead, a burst of lies or a gap after which the body is elsewhere, the genuine stream is
+published again by its ``reacquire_poses``-th sample, without waiting for the speed gate to
+open.
 """
 
 from __future__ import annotations
@@ -24,12 +33,13 @@ from quad_core.config import spec
 #: Largest accepted | |q| − 1 |; closer quaternions are renormalised.
 QUATERNION_TOLERANCE = 1e-3
 #: Counters that are rejections (a pose that was received but not published).
-REJECTIONS = ('non_finite', 'bad_quaternion', 'out_of_order', 'outliers')
+REJECTIONS = ('non_finite', 'bad_quaternion', 'out_of_range', 'future', 'out_of_order',
+              'outliers')
 
 
 @dataclass(frozen=True)
 class ConditionerConfig:
-    """Outlier gate, staleness and latency settings."""
+    """Outlier gate, staleness, latency, plausibility and reacquisition settings."""
 
     #: A jump implying a speed above this vs the last accepted pose is an outlier.
     max_speed_m_s: float = spec(20.0, low=0.01, high=1000.0, unit='m/s')
@@ -37,6 +47,14 @@ class ConditionerConfig:
     stale_timeout_s: float = spec(0.1, low=0.001, high=60.0, unit='s')
     #: Subtracted from the receive time for sources with no capture stamp.
     latency_s: float = spec(0.0, low=0.0, high=1.0, unit='s')
+    #: A stamp later than the receive time by more than this is refused (``future``). With
+    #: ``use_sim_time`` the receive clock moves in /clock steps: keep this above one.
+    max_future_s: float = spec(0.05, low=0.0, high=10.0, unit='s')
+    #: A coordinate farther than this from the origin is refused (``out_of_range``).
+    max_position_m: float = spec(1000.0, low=0.1, high=1e7, unit='m')
+    #: Poses in a row, refused for order or speed but agreeing with each other, that move the
+    #: track to them (and, for the UDP stream, frames that re-anchor its numbering).
+    reacquire_poses: int = spec(3, low=2, high=100)
 
 
 @dataclass
@@ -47,8 +65,12 @@ class Counters:
     published: int = 0
     non_finite: int = 0
     bad_quaternion: int = 0
+    out_of_range: int = 0
+    future: int = 0
     out_of_order: int = 0
     outliers: int = 0
+    #: Times the track moved to ``reacquire_poses`` refused poses that agreed.
+    reacquired: int = 0
     stale_events: int = 0
     #: Samples the source lost (empty file cells, an object missing from a frame or repeating
     #: its last pose): never received, so not rejections.
@@ -81,7 +103,10 @@ def stale_warning(body: str, age_s: float | None) -> str:
 
 @dataclass
 class PoseConditioner:
-    """Validates a stream of poses of one body and keeps its counters."""
+    """Validates a stream of poses of one body and keeps its counters.
+
+    Plain floats inside: a pose costs microseconds, not numpy's per-call overhead.
+    """
 
     config: ConditionerConfig = field(default_factory=ConditionerConfig)
     counters: Counters = field(default_factory=Counters)
@@ -91,41 +116,66 @@ class PoseConditioner:
     #: Why the last rejected pose was rejected (a counter name), None if none yet.
     last_rejection: str | None = None
     _stale_counted: bool = False
+    #: (stamp, position) of the track: the last accepted pose's.
+    _track: tuple[float, tuple[float, float, float]] | None = None
+    #: (stamp, position, how many in a row) of the refused poses that agree.
+    _candidate: tuple[float, tuple[float, float, float], int] | None = None
 
-    def condition(self, stamp: float | None, position: np.ndarray, quaternion: np.ndarray,
+    def condition(self, stamp: float | None, position, quaternion,
                   received: float) -> Pose | None:
         """The conditioned pose, or None (counted) when the sample is rejected."""
         self.counters.received += 1
         if stamp is None:
             stamp = received - self.config.latency_s
-        position = np.asarray(position, dtype=float)
-        quaternion = np.asarray(quaternion, dtype=float)
-        reason = self._check(stamp, position, quaternion)
+        stamp = float(stamp)
+        p = (float(position[0]), float(position[1]), float(position[2]))
+        q = (float(quaternion[0]), float(quaternion[1]), float(quaternion[2]),
+             float(quaternion[3]))
+        reason = self._check(stamp, p, q, received)
+        if reason in ('out_of_order', 'outliers') and self._agrees(stamp, p):
+            self.counters.reacquired += 1
+            reason = None
         if reason is not None:
             setattr(self.counters, reason, getattr(self.counters, reason) + 1)
             self.last_rejection = reason
             return None
         self._note_gap(received)
-        pose = Pose(float(stamp), position.copy(), quaternion / np.linalg.norm(quaternion))
+        norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        pose = Pose(stamp, np.array(p), np.array(q) / norm)
         self.last, self.last_received = pose, received
+        self._track, self._candidate = (stamp, p), None
         self.counters.published += 1
         return pose
 
-    def _check(self, stamp: float, position: np.ndarray, quaternion: np.ndarray) -> str | None:
+    def _check(self, stamp: float, p: tuple, q: tuple, received: float) -> str | None:
         """The name of the failed check's counter, or None when the sample is good."""
-        if not (math.isfinite(stamp) and np.all(np.isfinite(position))
-                and np.all(np.isfinite(quaternion))):
+        if not (math.isfinite(stamp) and all(map(math.isfinite, p))
+                and all(map(math.isfinite, q))):
             return 'non_finite'
-        if abs(np.linalg.norm(quaternion) - 1.0) > QUATERNION_TOLERANCE:
+        if abs(math.sqrt(sum(c * c for c in q)) - 1.0) > QUATERNION_TOLERANCE:
             return 'bad_quaternion'
-        if self.last is None:
+        if max(abs(p[0]), abs(p[1]), abs(p[2])) > self.config.max_position_m:
+            return 'out_of_range'
+        if stamp > received + self.config.max_future_s:
+            return 'future'
+        if self._track is None:
             return None
-        dt = stamp - self.last.stamp
-        if dt <= 0.0:
+        if stamp <= self._track[0]:
             return 'out_of_order'
-        if np.linalg.norm(position - self.last.position) > self.config.max_speed_m_s * dt:
-            return 'outliers'
-        return None
+        return None if self._follows(self._track, stamp, p) else 'outliers'
+
+    def _follows(self, before: tuple, stamp: float, p: tuple) -> bool:
+        """Whether a pose at ``stamp``, ``p`` may follow ``before`` (stamp, position)."""
+        dt = stamp - before[0]
+        return dt > 0.0 and math.dist(p, before[1]) <= self.config.max_speed_m_s * dt
+
+    def _agrees(self, stamp: float, p: tuple) -> bool:
+        """Add a pose refused for order or speed to the run of those that agree; whether the
+        run is long enough to move the track to it."""
+        c = self._candidate
+        n = c[2] + 1 if c is not None and self._follows(c, stamp, p) else 1
+        self._candidate = (stamp, p, n)
+        return n >= self.config.reacquire_poses
 
     def _note_gap(self, received: float) -> None:
         """Count a stale episode that ended before anyone asked :meth:`stale`."""
@@ -151,8 +201,10 @@ class PoseConditioner:
         return True
 
     def reset(self) -> None:
-        """Forget the last pose (e.g. the clock jumped back); the counters are kept."""
+        """Forget the track (the clock jumped back, the source restarted its numbering): the
+        next plausible pose starts a new one; the counters are kept."""
         self.last = self.last_received = None
+        self._track = self._candidate = None
         self._stale_counted = False
 
 

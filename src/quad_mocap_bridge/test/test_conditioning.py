@@ -1,5 +1,7 @@
 """PoseConditioner: each rejection path counted, renormalisation, the outlier gate against a real
-fast move, staleness on the receive clock, latency for stamp-less sources, the config ranges."""
+fast move, staleness on the receive clock, latency for stamp-less sources, the config ranges;
+future stamps and absurd positions refused; a track that never locks out (a bad first pose, a
+pose stamped ahead, a burst of lies), with a property test of the recovery bound."""
 
 from __future__ import annotations
 
@@ -7,6 +9,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from quad_core.config import ConfigError, parse
 from quad_mocap_bridge.conditioning import (
@@ -102,13 +106,14 @@ def test_outlier_rejected_but_a_real_fast_move_passes():
     assert counts(c) == {'received': 7, 'published': 6, 'outliers': 1}
 
 
-def test_outlier_gate_heals_once_the_jump_is_plausible():
-    """A body really moved 1 m (e.g. re-identified): accepted once 1 m / 20 m/s = 50 ms pass."""
-    c = PoseConditioner(ConditionerConfig(max_speed_m_s=20.0))
+def test_a_real_jump_is_reacquired_after_a_few_consistent_poses():
+    """A body really moved 1 m (e.g. re-identified): the track moves to it by its 3rd pose,
+    without waiting the 50 ms the speed gate would need (1 m / 20 m/s)."""
+    c = PoseConditioner(ConditionerConfig(max_speed_m_s=20.0, reacquire_poses=3))
     feed(c, 0.0, 0.0)
-    results = [feed(c, k * DT, 1.0) is not None for k in range(1, 8)]
-    assert results == [False] * 4 + [True] * 3
-    assert c.counters.outliers == 4
+    results = [feed(c, k * 1e-3, 1.0 + 1e-3 * k) is not None for k in range(1, 6)]
+    assert results == [False, False, True, True, True]
+    assert (c.counters.outliers, c.counters.reacquired) == (2, 1)
 
 
 def test_stale_after_timeout_counted_once_per_episode():
@@ -135,7 +140,7 @@ def test_stale_gap_counted_even_when_nobody_asked():
 
 def test_age_uses_the_receive_clock_not_the_stamp():
     c = PoseConditioner(ConditionerConfig(stale_timeout_s=0.1))
-    feed(c, 1000.0, received=3.0)  # capture clock and host clock differ
+    feed(c, 1.0, received=3.0)  # capture clock and host clock differ
     assert c.age(3.05) == pytest.approx(0.05) and not c.stale(3.05)
 
 
@@ -186,4 +191,119 @@ def test_config_ranges(key, value):
 
 
 def test_config_defaults():
-    assert ConditionerConfig() == ConditionerConfig(20.0, 0.1, 0.0)
+    assert ConditionerConfig() == ConditionerConfig(20.0, 0.1, 0.0, 0.05, 1000.0, 3)
+
+
+@pytest.mark.parametrize('key, value', [('max_future_s', -0.1), ('max_position_m', 0.0),
+                                        ('reacquire_poses', 1), ('reacquire_poses', 2.5)])
+def test_new_config_ranges(key, value):
+    with pytest.raises(ConfigError, match=key):
+        parse(ConditionerConfig, {key: value}, 'bridge.yaml')
+
+
+def test_a_pose_stamped_ahead_of_the_receive_clock_is_refused():
+    """Finding 1: one pose stamped +1 h was accepted, and every genuine pose after it was 'out
+    of order'."""
+    c = PoseConditioner(ConditionerConfig(max_future_s=0.05))
+    assert feed(c, 10.0) is not None
+    assert feed(c, 10.01 + 3600.0, received=10.01) is None
+    assert c.last_rejection == 'future'
+    assert feed(c, 10.02, 0.0) is not None  # the genuine stream goes on at once
+    assert feed(c, 10.08, received=10.03) is not None  # 50 ms ahead: still taken
+    assert counts(c) == {'received': 4, 'published': 3, 'future': 1}
+
+
+@pytest.mark.parametrize('bad', [1e6, -1e6, 1e300, -1e300])
+def test_an_absurd_position_is_refused(bad):
+    c = PoseConditioner(ConditionerConfig(max_position_m=1000.0))
+    assert feed(c, 1.0, bad) is None and c.last_rejection == 'out_of_range'
+    assert feed(c, 1.01) is not None
+
+
+@pytest.mark.parametrize('first', [1e6, 1e300, 150.0])
+def test_a_bad_first_pose_does_not_lock_the_track_out(first):
+    """Finding 2: a first pose at 1e6 m (or 1e300 m) made every later genuine pose an outlier.
+    Absurd ones are refused outright; a plausible but wrong one (150 m) starts the track, and
+    the genuine stream takes it over by its reacquire_poses-th pose."""
+    c = PoseConditioner(ConditionerConfig(reacquire_poses=3))
+    feed(c, 1.0, first)
+    accepted = [feed(c, 1.0 + k * DT, 0.01 * k) is not None for k in range(1, 8)]
+    assert accepted[2:] == [True] * 5  # by the 3rd genuine pose at the latest
+    assert c.last.position[0] == pytest.approx(0.07)
+
+
+def test_a_pose_stamped_just_ahead_does_not_lock_the_track_out():
+    """A lie within max_future_s is taken; the genuine poses behind it are 'out of order' only
+    until reacquire_poses of them agree."""
+    c = PoseConditioner(ConditionerConfig(max_future_s=0.05, reacquire_poses=3))
+    feed(c, 1.0, 0.0)
+    assert feed(c, 1.049, 0.0, received=1.0) is not None  # 49 ms ahead
+    accepted = [feed(c, 1.0 + k * DT, 0.0) is not None for k in range(1, 5)]
+    assert accepted == [False, False, True, True]
+    assert c.counters.out_of_order == 2
+
+
+def test_poses_refused_for_other_reasons_never_move_the_track():
+    """Only order and speed are candidates: three NaN-free but absurd or future poses in a row
+    do not reacquire anything."""
+    c = PoseConditioner(ConditionerConfig(reacquire_poses=2))
+    feed(c, 1.0)
+    for k in range(1, 5):
+        assert feed(c, 1.0 + k * DT, 5000.0) is None  # out of range
+        assert feed(c, 1.0 + k * DT + 100.0, 0.0, received=1.0 + k * DT) is None  # future
+    assert c.counters.reacquired == 0 and c.last.stamp == 1.0
+
+
+def test_a_reset_track_starts_on_its_next_pose():
+    c = PoseConditioner()
+    feed(c, 100.0, 0.0)
+    c.reset()
+    assert feed(c, 1.0, 500.0) is not None  # anything plausible: a new track
+
+
+# --- property: whatever the bad data, the genuine stream is back within the bound --------------
+
+RATE_HZ = 100.0
+finite = st.floats(min_value=-1e300, max_value=1e300, allow_nan=False)
+anything = st.floats(allow_nan=True, allow_infinity=True)
+#: A hostile sample: (stamp offset from now s, position, quaternion), any of it absurd.
+hostile = st.tuples(
+    st.one_of(st.floats(-1e6, 1e6), st.sampled_from([3600.0, 1e6, -1e6, 0.049, 0.0]), anything),
+    st.one_of(st.tuples(finite, finite, finite), st.tuples(anything, anything, anything),
+              st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-1, 3))),
+    st.one_of(st.just((1.0, 0.0, 0.0, 0.0)), st.tuples(anything, anything, anything, anything)))
+
+
+def genuine(k: int) -> tuple[float, np.ndarray]:
+    """The k-th genuine pose: a 1.5 m/s circle, stamped on the 100 Hz grid."""
+    t = 10.0 + k / RATE_HZ
+    return t, np.array([np.cos(1.5 * t), np.sin(1.5 * t), 1.0])
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 3), st.lists(hostile, max_size=6)), min_size=1,
+                max_size=8), st.integers(2, 5))
+def test_genuine_stream_back_within_reacquire_poses_whatever_the_bad_data(bursts, n):
+    """Random hostile samples, alone or in bursts, interleaved with a genuine 100 Hz stream:
+    once a burst ends, the genuine stream is published again by its n-th sample
+    (reacquire_poses = n), every rejection counted by its reason."""
+    c = PoseConditioner(ConditionerConfig(reacquire_poses=n))
+    k = 0
+    for genuine_before, burst in bursts + [(0, [])]:
+        for _ in range(genuine_before):
+            t, p = genuine(k)
+            c.condition(t, p, IDENTITY, received=t)
+            k += 1
+        for offset, position, q in burst:
+            now = genuine(k)[0]
+            c.condition(now + offset, np.array(position), np.array(q), received=now)
+        accepted = []
+        for _ in range(n):
+            t, p = genuine(k)
+            accepted.append(c.condition(t, p, IDENTITY, received=t) is not None)
+            k += 1
+        assert accepted[-1], accepted  # back by the n-th genuine sample
+        assert all(accepted[accepted.index(True):])  # and it stays
+        np.testing.assert_array_equal(c.last.position, genuine(k - 1)[1])
+    assert c.counters.received == c.counters.published + c.counters.rejected()
+
