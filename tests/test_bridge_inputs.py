@@ -14,7 +14,7 @@ import pytest
 import test_bridge_node as tb
 from geometry_msgs.msg import PoseStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from test_bridge_node import Probe, kill, params, start_bridge, stop, wait_for_bridge
+from test_bridge_node import START_S, Probe, kill, params, start_bridge, stop, wait_for_bridge
 
 from quad_core import messages as m
 from quad_core.vicon_stream import ViconObject, encode, object_of
@@ -68,7 +68,8 @@ def test_udp_bodies_gaps_bad_refused_occluded_and_captured(tmp_path, env, probe,
     port, cap = free_port(), tmp_path / 'live.vcap'
     bridge = start_bridge(env, *params(body=body, source='udp', diagnostics_period_s=0.2,
                                        **{'udp.port': port, 'udp.allow': "['127.0.0.1']",
-                                          'udp.capture_path': str(cap)}))
+                                          'udp.capture_path': str(cap),
+                                          'udp.bodies': "['lid']"}))
     lid = listen(probe, 'lid')
     good, other = sender(), sender('127.0.0.2')
     try:
@@ -82,7 +83,7 @@ def test_udp_bodies_gaps_bad_refused_occluded_and_captured(tmp_path, env, probe,
                 good.sendto(encode(4, objects)[:60], ('127.0.0.1', port))  # cut short
                 other.sendto(encode(4, objects), ('127.0.0.1', port))  # not allowed
             probe.spin_until(lambda: False, 0.01)
-        done = lambda: last_status(probe, 'udp').get('packets') == '9' and len(lid) == 7  # noqa
+        done = lambda: last_status(probe, 'udp').get('packets') == '8' and len(lid) == 7  # noqa
         assert probe.spin_until(done, 10.0), last_status(probe, 'udp')
         probe.spin_until(lambda: False, 0.5)
         code, err = stop(bridge)
@@ -97,16 +98,16 @@ def test_udp_bodies_gaps_bad_refused_occluded_and_captured(tmp_path, env, probe,
         0.01 * n for n in (1, 2, 3, 6, 7, 8, 9, 10)]
     assert lid[-1].pose.position.y == pytest.approx(0.05)
     udp = last_status(probe, 'udp')
-    assert {k: udp[k] for k in ('dropped_frames', 'bad_packets', 'bad_truncated_item',
+    assert {k: udp[k] for k in ('dropped_frames', 'bad_packets', 'bad_bad_block_size',
                                 'refused_sources', 'missing_objects')} == {
-        # Frame 4 came, cut short; frame 5 was lost.
-        'dropped_frames': '1', 'bad_packets': '1', 'bad_truncated_item': '1',
+        # Frame 4 came cut short, so it counts as lost with frame 5.
+        'dropped_frames': '2', 'bad_packets': '1', 'bad_bad_block_size': '1',
         'refused_sources': '1', 'missing_objects': '1'}
     assert udp['level'] == b'\x01'
     assert last_status(probe, 'lid')['occluded'] == '1'
     captured = sources.read(cap)  # the recorder: every allowed datagram, as received
     assert [f.frame_number for f in captured.frames] == [1, 2, 3, 6, 7, 8, 9, 10]
-    assert 'truncated_item' in captured.notes[0]
+    assert 'bad_block_size' in captured.notes[0]
 
 
 def _replay_csv(tmp_path, env, probe, csv: Path) -> tuple[list, list, dict]:
@@ -142,7 +143,8 @@ def test_replayed_csv_and_the_same_data_over_udp_publish_the_same_poses(tmp_path
     rec, port = sources.read(csv), free_port()
     probe.diagnostics.clear()
     bridge = start_bridge(env, *params(body='quad', source='udp', diagnostics_period_s=0.1,
-                                       **{'udp.port': port, 'udp.stamp': 'frame',
+                                       **{'udp.address': '127.0.0.1', 'udp.port': port,
+                                          'udp.stamp': 'frame',
                                           'udp.frame_period_s': 0.01,
                                           'udp.repeat_is_occlusion': 'false',
                                           'udp.bodies': ['lid']}))
@@ -151,7 +153,7 @@ def test_replayed_csv_and_the_same_data_over_udp_publish_the_same_poses(tmp_path
     try:
         wait_for_bridge(probe, 'quad')
         assert probe.spin_until(lambda: probe.node.count_publishers('/vrpn_mocap/lid/pose') > 0,
-                                10.0)  # udp.bodies: published from the start
+                                START_S)  # udp.bodies: published from the start
         probe.spin_until(lambda: False, 0.5)
         for frame in rec.frames:
             objects = [object_of(p.body, p.position, p.quaternion) for p in frame.poses]
@@ -181,7 +183,7 @@ def test_replay_publishes_every_body_from_the_start_and_waits_for_each(tmp_path,
     try:
         # The file's other body has its publisher before its first pose, so a subscriber can match.
         assert probe.spin_until(lambda: probe.node.count_publishers('/vrpn_mocap/lid/pose') > 0,
-                                10.0), 'no publisher for lid'
+                                START_S), 'no publisher for lid'
         assert probe.spin_until(lambda: last_status(probe, 'replay'), 10.0)
         probe.spin_until(lambda: False, 1.0)
         # quad has its subscriber, lid none yet: nothing is sent.

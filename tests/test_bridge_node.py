@@ -45,7 +45,7 @@ topic, samples = sys.argv[1], json.loads(sys.argv[2])
 rclpy.init()
 node = rclpy.create_node('test_mocap_source')
 pub = node.create_publisher(PoseStamped, topic, qos_profile_sensor_data)
-deadline = time.monotonic() + 10.0
+deadline = time.monotonic() + 60.0
 while pub.get_subscription_count() == 0:
     if time.monotonic() > deadline:
         sys.exit('no subscriber')
@@ -67,6 +67,9 @@ rclpy.shutdown()
 BRIDGE = 'quad_mocap_bridge'
 UNIT = (0.0, 0.7071067811865476, 0.0, 0.7071067811865476)
 _domains = itertools.count()
+#: How long a node may take to come up: a failure bound, not a wait (a cold start of the
+#: bridge imports numba and rclpy, over 7 s on this 2-core machine when it is busy).
+START_S = 60.0
 # rclpy's message parser (lark, via rosidl_parser) imports sre_parse.
 pytestmark = pytest.mark.filterwarnings('ignore:module .sre_:DeprecationWarning')
 
@@ -188,7 +191,7 @@ def kill(*procs: subprocess.Popen) -> None:
 
 def wait_for_bridge(probe: Probe, body: str) -> None:
     topic = f'/vrpn_mocap/{body}/pose'
-    assert probe.spin_until(lambda: probe.node.count_publishers(topic) > 0, 10.0), \
+    assert probe.spin_until(lambda: probe.node.count_publishers(topic) > 0, START_S), \
         'the bridge never came up'
 
 
@@ -262,7 +265,7 @@ def _value(v: float | str) -> ParameterValue:
 
 
 def _call(probe: Probe, client, request, timeout: float = 5.0):
-    assert client.wait_for_service(timeout_sec=10.0), f'no service {client.srv_name}'
+    assert client.wait_for_service(timeout_sec=START_S), f'no service {client.srv_name}'
     future = client.call_async(request)
     assert probe.spin_until(future.done, timeout), f'{client.srv_name} did not answer'
     return future.result()

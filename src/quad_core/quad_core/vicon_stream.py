@@ -33,8 +33,23 @@ _OBJECT = struct.Struct(f'<{NAME_BYTES}s6d')
 OBJECT_SIZE = _OBJECT.size  # 72
 #: A frame number this far below the last one is a restart of the source, not a late packet.
 RESTART_FRAMES = 100
-#: Why a packet was bad (the parser's counter names).
-REASONS = ('oversized', 'truncated_header', 'truncated_item', 'bad_object_size', 'bad_name')
+#: The shortest frame period a Tracker streams at (2 kHz): how fast, at most, a frame number
+#: may advance on the receive clock when no ``frame_period`` is given.
+MIN_FRAME_PERIOD_NS = 500_000
+#: How far a frame number may run ahead of the receive clock (as ``max_future_s``), by default.
+FRAME_SLACK_NS = 50_000_000
+#: Refused datagrams in a row, consistent among themselves, that re-anchor the numbering.
+CONSENSUS = 3
+#: Why a datagram was bad (the parser's counter names).
+REASONS = ('oversized', 'truncated_header', 'bad_block_size', 'truncated_item',
+           'bad_object_size', 'bad_name', 'bad_padding')
+#: What :meth:`StreamCounters.count` made of a packet's frame number. ``first``, ``new``,
+#: ``restart`` (far back: re-anchored at once) and ``reanchor`` (:data:`CONSENSUS` refused
+#: packets in a row agreed) are used; ``stale`` (not after the last), ``jump`` (further ahead
+#: than the receive clock allows) and ``bad`` (the datagram failed the format) are not.
+USED = ('first', 'new', 'restart', 'reanchor')
+#: The verdicts that start a new numbering (the frame stamps' anchor moves).
+ANCHORS = ('first', 'restart', 'reanchor')
 
 
 @dataclass(frozen=True)
@@ -51,11 +66,11 @@ class ViconObject:
 
 @dataclass(frozen=True)
 class Packet:
-    """What :func:`parse` read from one datagram."""
+    """What :func:`parse` read from one datagram: all of it, or (a bad one) nothing."""
 
-    #: None when the datagram is too short to hold one, or oversized.
+    #: None for a bad datagram.
     frame_number: int | None
-    #: The objects read before any problem (all of them for a good packet).
+    #: Empty for a bad datagram: a datagram that fails the format brings no pose.
     objects: tuple[ViconObject, ...]
     #: None for a good packet, else one of :data:`REASONS` (the first problem met).
     error: str | None = None
@@ -69,7 +84,7 @@ def encode(frame_number: int, objects: list[ViconObject] | tuple[ViconObject, ..
     body = [_HEADER.pack(frame_number & 0xFFFFFFFF, len(objects))]
     for obj in objects:
         name = obj.name.encode('utf-8')
-        if not name or len(name) > NAME_BYTES:
+        if not name or len(name) > NAME_BYTES or b'\0' in name:
             raise ValueError(f'object name must be 1 to {NAME_BYTES} bytes, got {obj.name!r}')
         body.append(_ITEM.pack(OBJECT_ID, OBJECT_SIZE))
         body.append(_OBJECT.pack(name, *obj.translation_mm, *obj.rotation_rad))
@@ -81,81 +96,151 @@ def encode(frame_number: int, objects: list[ViconObject] | tuple[ViconObject, ..
 
 
 def parse(data: bytes) -> Packet:
-    """Read a datagram; never raises. A bad packet keeps the objects read before the problem."""
-    if len(data) > MAX_PACKET:
-        return Packet(None, (), 'oversized')
-    if len(data) < _HEADER.size:
-        return Packet(None, (), 'truncated_header')
+    """Read a datagram; never raises. It must be what the format fixes, all of it: a block of
+    :data:`BLOCK_SIZES` bytes, items that fit, 72-byte objects with NUL-padded UTF-8 names,
+    and zeros after the last item; else it is bad (its reason) and brings nothing."""
+    n = len(data)
+    if n > MAX_PACKET:
+        return _bad('oversized')
+    if n < _HEADER.size:
+        return _bad('truncated_header')
+    if n not in BLOCK_SIZES:
+        return _bad('bad_block_size')
     frame_number, items = _HEADER.unpack_from(data, 0)
     objects: list[ViconObject] = []
     offset, skipped = _HEADER.size, 0
     for _ in range(items):
-        if offset + _ITEM.size > len(data):
-            return Packet(frame_number, tuple(objects), 'truncated_item', skipped)
+        if offset + _ITEM.size > n:
+            return _bad('truncated_item')
         item_id, size = _ITEM.unpack_from(data, offset)
         offset += _ITEM.size
-        if offset + size > len(data):
-            return Packet(frame_number, tuple(objects), 'truncated_item', skipped)
+        if offset + size > n:
+            return _bad('truncated_item')
         if item_id != OBJECT_ID:
             skipped, offset = skipped + 1, offset + size
             continue
         if size != OBJECT_SIZE:
-            return Packet(frame_number, tuple(objects), 'bad_object_size', skipped)
+            return _bad('bad_object_size')
         obj = _object(data, offset)
         if obj is None:
-            return Packet(frame_number, tuple(objects), 'bad_name', skipped)
+            return _bad('bad_name')
         objects.append(obj)
         offset += size
+    if data.count(0, offset) != n - offset:
+        return _bad('bad_padding')
     return Packet(frame_number, tuple(objects), None, skipped)
 
 
+def _bad(reason: str) -> Packet:
+    return Packet(None, (), reason)
+
+
 def _object(data: bytes, offset: int) -> ViconObject | None:
-    """The object item at ``offset``; None when its name is empty or not UTF-8."""
+    """The object item at ``offset``; None when its name is empty, not UTF-8 or not padded
+    with NULs only."""
     raw, tx, ty, tz, rx, ry, rz = _OBJECT.unpack_from(data, offset)
+    name, _, pad = raw.partition(b'\0')
+    if not name or pad.count(0) != len(pad):
+        return None
     try:
-        name = raw.split(b'\0', 1)[0].decode('utf-8')
+        return ViconObject(name.decode('utf-8'), (tx, ty, tz), (rx, ry, rz))
     except UnicodeDecodeError:
         return None
-    return ViconObject(name, (tx, ty, tz), (rx, ry, rz)) if name else None
 
 
 @dataclass
 class StreamCounters:
-    """Packets seen by a receiver, bad ones by reason, and frames lost from the numbering."""
+    """Datagrams seen by a receiver: the good ones, the bad ones by reason, and the frame
+    numbering judged against the receive clock.
 
+    A bad datagram moves only its reason's counter. A frame number is never taken as time on
+    its own: it may run ahead of the last used one by no more than the receive time that
+    passed (at ``frame_period_ns`` per frame) plus ``slack_ns``; a packet further ahead is a
+    ``jump``, refused, and moves nothing. One far back (more than :data:`RESTART_FRAMES`) is a
+    restart of the source: the numbering re-anchors on it at once. :data:`CONSENSUS` refused
+    packets in a row whose numbers agree with each other and with their receive times
+    re-anchor it too, so whatever one bad packet claimed, the genuine stream is used again by
+    its CONSENSUS-th packet.
+    """
+
+    frame_period_ns: int = MIN_FRAME_PERIOD_NS
+    slack_ns: int = FRAME_SLACK_NS
+    consensus: int = CONSENSUS
+    #: Good datagrams, the objects they held and the items of unknown ID they skipped.
     packets: int = 0
     objects: int = 0
     skipped_items: int = 0
-    #: Frames missing between consecutive packets (from the frame numbers).
+    #: Frames missing between consecutive used packets (from the frame numbers).
     dropped_frames: int = 0
     #: Packets whose frame number did not increase (duplicated or reordered).
     stale_frames: int = 0
-    #: Frame numbers that jumped far back: the source restarted its numbering.
+    #: Frame numbers far back: the source restarted its numbering.
     restarts: int = 0
+    #: Frame numbers further ahead than the receive clock allows (refused).
+    frame_jumps: int = 0
+    #: The numbering re-anchored on refused packets that agreed.
+    reanchors: int = 0
     bad: Counter = field(default_factory=Counter)
-    last_frame: int | None = None
+    #: (frame number, receive ns) of the last used packet, and of the frame the numbering was
+    #: last anchored on.
+    last: tuple[int, int] | None = None
+    anchor: tuple[int, int] | None = None
+    #: The refused packets in a row that agree: (last frame number, its receive ns, how many).
+    _candidate: tuple[int, int, int] | None = None
 
-    def count(self, packet: Packet) -> bool:
-        """Account for one parsed packet; whether its frame is new (so its objects are used)."""
+    @property
+    def last_frame(self) -> int | None:
+        return None if self.last is None else self.last[0]
+
+    def count(self, packet: Packet, received_ns: int) -> str:
+        """Account for one parsed packet received at ``received_ns``; its verdict (one of
+        :data:`USED` when its objects are to be used)."""
+        if packet.error is not None:
+            self.bad[packet.error] += 1
+            return 'bad'
         self.packets += 1
         self.objects += len(packet.objects)
         self.skipped_items += packet.skipped_items
-        if packet.error is not None:
-            self.bad[packet.error] += 1
-        if packet.frame_number is None:
-            return False
-        if self.last_frame is not None:
-            step = packet.frame_number - self.last_frame
-            if -RESTART_FRAMES <= step <= 0:
-                self.stale_frames += 1
-                return False
-            self.restarts += step < 0
-            self.dropped_frames += max(step - 1, 0)
-        self.last_frame = packet.frame_number
-        return True
+        frame = packet.frame_number
+        if self.last is None:
+            return self._anchor(frame, received_ns, 'first')
+        step = frame - self.last[0]
+        if step < -RESTART_FRAMES:
+            self.restarts += 1
+            return self._anchor(frame, received_ns, 'restart')
+        if step > 0 and self._plausible(self.last, frame, received_ns):
+            self.dropped_frames += step - 1
+            self.last, self._candidate = (frame, received_ns), None
+            return 'new'
+        verdict = 'stale' if step <= 0 else 'jump'
+        if step <= 0:
+            self.stale_frames += 1
+        else:
+            self.frame_jumps += 1
+        if self._agrees(frame, received_ns):
+            self.reanchors += 1
+            return self._anchor(frame, received_ns, 'reanchor')
+        return verdict
+
+    def _plausible(self, before: tuple[int, int], frame: int, received_ns: int) -> bool:
+        """Whether ``frame`` may follow ``before`` (frame, receive ns) by the receive clock."""
+        ahead = (frame - before[0]) * self.frame_period_ns
+        return 0 < ahead <= received_ns - before[1] + self.slack_ns
+
+    def _agrees(self, frame: int, received_ns: int) -> bool:
+        """Add a refused packet to the run of those that agree; whether the run is complete."""
+        c = self._candidate
+        n = c[2] + 1 if c is not None and self._plausible(c[:2], frame, received_ns) else 1
+        self._candidate = (frame, received_ns, n)
+        return n >= self.consensus
+
+    def _anchor(self, frame: int, received_ns: int, verdict: str) -> str:
+        self.last = self.anchor = (frame, received_ns)
+        self._candidate = None
+        return verdict
 
     def bad_packets(self) -> int:
-        """Packets with any problem."""
+        """Datagrams with any problem."""
         return sum(self.bad.values())
 
     def as_dict(self) -> dict[str, int]:
@@ -163,6 +248,7 @@ class StreamCounters:
         out = {'packets': self.packets, 'objects': self.objects,
                'skipped_items': self.skipped_items, 'dropped_frames': self.dropped_frames,
                'stale_frames': self.stale_frames, 'restarts': self.restarts,
+               'frame_jumps': self.frame_jumps, 'reanchors': self.reanchors,
                'bad_packets': self.bad_packets()}
         out.update({f'bad_{reason}': self.bad[reason] for reason in REASONS})
         return out

@@ -21,7 +21,6 @@ import time
 from dataclasses import dataclass, field
 
 import rclpy
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from rclpy.clock import Clock, ClockType, JumpThreshold, TimeJump
@@ -37,8 +36,10 @@ from quad_core import messages as m
 from quad_core.config import ConfigError, spec
 from quad_core.params import declare
 from quad_mocap_bridge.conditioning import (
+    REJECTIONS,
     ConditionerConfig,
     Counters,
+    Pose,
     PoseConditioner,
     assess,
     stale_warning,
@@ -54,6 +55,15 @@ BAD_INPUT = 2
 DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: Rejection and stale warnings are logged at most this often.
 THROTTLE_S = 1.0
+#: The stream's counters that WARN its status, and how its message words them.
+UDP_PROBLEMS = {'bad_packets': 'bad datagrams', 'dropped_frames': 'frames dropped',
+                'refused_sources': 'datagrams from refused sources',
+                'stale_frames': 'repeated or reordered frames',
+                'frame_jumps': 'frame numbers ahead of the clock', 'restarts': 'restarts',
+                'reanchors': 'frame numberings re-anchored',
+                'unknown_objects': 'objects of unconfigured bodies',
+                'over_cap_objects': 'objects of bodies past udp.max_bodies',
+                'rearms': 'unanswered wake-ups'}
 _TOKEN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*')
 
 
@@ -103,11 +113,18 @@ class Track:
     reported: Counters = field(default_factory=Counters)
     #: (stale episode, monotonic time) of the last stale warning.
     warned: tuple[int, float] = (-1, 0.0)
+    #: The message each accepted pose is written into and published from (publishing
+    #: serialises it at once; building a fresh one per pose cost a third of the UDP path).
+    msg: PoseStamped = field(default_factory=lambda: m.pose_msg(0.0, (0.0, 0.0, 0.0),
+                                                                (1.0, 0.0, 0.0, 0.0), m.WORLD))
 
-
-def ros_time(ns: int) -> Time:
-    """A stamp from integer nanoseconds, exactly."""
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    def publish(self, stamp_ns: int, pose: Pose) -> None:
+        """``pose`` with the capture stamp ``stamp_ns``, bit for bit."""
+        header, p, q = self.msg.header.stamp, self.msg.pose.position, self.msg.pose.orientation
+        header.sec, header.nanosec = divmod(stamp_ns, 1_000_000_000)
+        p.x, p.y, p.z = pose.position.tolist()
+        q.w, q.x, q.y, q.z = pose.quaternion.tolist()
+        self.pub.publish(self.msg)
 
 
 class BridgeNode(Node):
@@ -176,23 +193,29 @@ class BridgeNode(Node):
     def on_sample(self, body: str, stamp_ns: int | None, position, quaternion,
                   received_ns: int) -> bool:
         """Condition one pose and publish it if accepted; no stamp: receive time − latency."""
-        track = self.track(body)
+        track = self.tracks.get(body) or self.track(body)
+        c = track.conditioner
         if stamp_ns is None:
-            stamp_ns = received_ns - round(track.conditioner.config.latency_s * 1e9)
-        pose = track.conditioner.condition(stamp_ns * 1e-9, position, quaternion,
-                                           received=received_ns * 1e-9)
+            stamp_ns = received_ns - round(c.config.latency_s * 1e9)
+        pose = c.condition(stamp_ns * 1e-9, position, quaternion, received=received_ns * 1e-9)
         if pose is None:
-            self.get_logger().warning(
-                f'rejected a pose of {body}: {track.conditioner.last_rejection} '
-                f'({track.conditioner.counters.rejected()} rejected so far)',
-                throttle_duration_sec=THROTTLE_S)
+            rejected = {k: v for k, v in c.counters.as_dict().items()
+                        if v and k in REJECTIONS}
+            self.get_logger().warning(f'rejected a pose of {body}: {c.last_rejection} '
+                                      f'({c.counters.rejected()} rejected so far: {rejected})',
+                                      throttle_duration_sec=THROTTLE_S)
             return False
-        out = m.pose_msg(0.0, pose.position, pose.quaternion, m.WORLD)
-        out.header.stamp = ros_time(stamp_ns)  # the capture stamp, bit for bit
-        track.pub.publish(out)
+        track.publish(stamp_ns, pose)
         if self.mavlink is not None and body == self.cfg.body:
             self.mavlink.forward(pose)
         return True
+
+    def reset_tracks(self, why: str) -> None:
+        """Forget every body's track (its stamps no longer order the next ones): each starts
+        again on its next plausible pose."""
+        self.get_logger().warning(f'{why}: tracks of {", ".join(self.tracks)} reset')
+        for track in self.tracks.values():
+            track.conditioner.reset()
 
     def on_occluded(self, body: str) -> None:
         """A sample the source lost (counted; the stale watch tells when it lasts)."""
@@ -252,11 +275,9 @@ class BridgeNode(Node):
         progress."""
         values = self.input.as_dict()
         if isinstance(self.input, UdpInput):
-            problems = values['bad_packets'] + values['dropped_frames'] + \
-                values['refused_sources']
-            name, text = 'udp', (f'{values["bad_packets"]} bad datagrams, '
-                                 f'{values["dropped_frames"]} frames dropped, '
-                                 f'{values["refused_sources"]} datagrams from refused sources')
+            problems = sum(values[k] for k in UDP_PROBLEMS)
+            name, text = 'udp', ', '.join(f'{values[k]} {words}'
+                                          for k, words in UDP_PROBLEMS.items() if values[k])
         else:
             problems = 0
             name, text = 'replay', (f'{values["frames_sent"]} frames sent, {values["gaps"]} '
@@ -285,10 +306,7 @@ class BridgeNode(Node):
         super().destroy_node()
 
     def _on_time_jump(self, jump: TimeJump) -> None:
-        self.get_logger().warning(f'time jumped back {jump.delta.nanoseconds * -1e-9:g} s: '
-                                  f'tracks of {", ".join(self.tracks)} reset')
-        for track in self.tracks.values():
-            track.conditioner.reset()
+        self.reset_tracks(f'time jumped back {jump.delta.nanoseconds * -1e-9:g} s')
         if self.mavlink is not None:
             self.mavlink.link.reset_pose_stream()
 

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import BinaryIO
 
 from quad_core.mocap_frames import to_enu
-from quad_core.vicon_stream import DEFAULT_PORT, StreamCounters, parse, pose_of
+from quad_core.vicon_stream import DEFAULT_PORT, USED, StreamCounters, parse, pose_of
 from quad_mocap_bridge.sources import BodyPose, Frame, MocapFileError, Recording, body_name
 
 MAGIC = b'QUADVCP1'
@@ -84,7 +84,7 @@ def frames_of(datagrams: list[tuple[int, bytes]], up: str = 'z',
     frames = []
     for ns, datagram in datagrams:
         packet = parse(datagram)
-        if not counters.count(packet) or not packet.objects:
+        if counters.count(packet, ns) not in USED or not packet.objects:
             continue
         poses = []
         for obj in packet.objects:
@@ -100,9 +100,10 @@ def read_capture(path: str | Path, up: str = 'z') -> Recording:
     counters = StreamCounters()
     frames = frames_of(datagrams, up, counters)
     notes = [cut] if cut else []
-    if counters.bad_packets() or counters.stale_frames:
+    if counters.bad_packets() or counters.stale_frames or counters.frame_jumps:
         notes.append(f'{path}: {counters.bad_packets()} bad datagrams '
-                     f'({dict(counters.bad)}), {counters.stale_frames} repeated frames')
+                     f'({dict(counters.bad)}), {counters.stale_frames} repeated frames, '
+                     f'{counters.frame_jumps} frame numbers ahead of the receive clock')
     return Recording(Path(path), 'capture', tuple(frames), (), 'receive', tuple(notes))
 
 

@@ -5,13 +5,20 @@ Each hands poses to the node's ``on_sample(body, stamp_ns, position, quaternion,
 received_ns)`` and lost samples to ``on_occluded(body)``, always from the executor's thread. A
 watcher thread only waits for the UDP socket to become readable, wakes the executor through a
 guard condition, and sleeps until the executor has emptied the socket: the two never contend
-for the GIL, which under a flood of datagrams would cut the throughput tenfold.
+for the GIL, which under a flood of datagrams would cut the throughput tenfold. Should a wake-up
+go unanswered for :data:`REARM_S`, the watcher wakes the executor again (counted: ``rearms``),
+so a lost wake-up costs a second, never the stream.
+
+Each datagram's receive time is the kernel's (``SO_TIMESTAMPNS``, read with ``recvmsg``), not
+the moment the executor got to it, so a backlog on a busy machine keeps the spacing the speed
+gate sees.
 """
 
 from __future__ import annotations
 
 import select
 import socket
+import struct
 import threading
 import time
 from typing import Any
@@ -32,6 +39,22 @@ REPLAY_BATCH = 500
 DRAIN_BATCH = 200
 #: Socket receive buffer: about a second of a 100-body, 1 kHz stream.
 RECEIVE_BUFFER = 1 << 22
+#: A wake-up of the executor unanswered this long is sent again.
+REARM_S = 1.0
+#: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS), which Python 3.11 does not export; its
+#: ancillary data is a struct timespec on the system (real-time) clock.
+SO_TIMESTAMPNS = getattr(socket, 'SO_TIMESTAMPNS', 35)
+_TIMESPEC = struct.Struct('@qq')
+_ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size)
+
+
+def kernel_stamp_ns(ancillary: list[tuple[int, int, bytes]]) -> int | None:
+    """The receive time (Unix ns) in a datagram's ancillary data, if the kernel gave one."""
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
+            sec, nsec = _TIMESPEC.unpack_from(data)
+            return sec * 1_000_000_000 + nsec
+    return None
 
 
 class UdpInput:
@@ -39,10 +62,17 @@ class UdpInput:
 
     def __init__(self, node: Any) -> None:
         cfg = node.cfg.udp
+        if cfg.open_to_anyone() and not cfg.allow_any:
+            raise ConfigError(f'udp.allow: empty, and udp.address {cfg.address} is not '
+                              f'loopback: list the senders, or set udp.allow_any: true to '
+                              f'take datagrams from anyone on the network')
         self.node, self.config = node, cfg
-        self.receiver = ViconReceiver(cfg)
+        self.receiver = ViconReceiver(cfg, {node.cfg.body},
+                                      round(node.cfg.max_future_s * 1e9),
+                                      node.cfg.reacquire_poses)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
+        self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
         try:
             self.sock.bind((cfg.address, cfg.port))
         except OSError as exc:
@@ -51,52 +81,81 @@ class UdpInput:
                               f'{exc.strerror}') from exc
         self.sock.setblocking(False)
         self.capture = CaptureWriter(cfg.capture_path) if cfg.capture_path else None
+        #: Wake-ups sent again because the executor left one unanswered for REARM_S.
+        self.rearms = 0
         self._stop = threading.Event()
         #: Set while the socket is the watcher's to wait on (the executor has emptied it).
         self._idle = threading.Event()
         self._idle.set()
+        self._woken = time.monotonic()
         self._guard = node.create_guard_condition(self._drain)
         self._thread = threading.Thread(target=self._watch, name='vicon_udp', daemon=True)
         self._thread.start()
 
     def _watch(self) -> None:
+        poller = select.poll()  # not select(): it fails on descriptors above 1023
+        poller.register(self.sock, select.POLLIN)
         while not self._stop.is_set():
-            self._idle.wait(0.2)
-            if not self._idle.is_set():
+            if not self._idle.wait(0.2):
+                if time.monotonic() - self._woken > REARM_S:
+                    self.rearms += 1
+                    self._wake()
                 continue
             try:
-                readable, _, _ = select.select([self.sock], [], [], 0.2)
-            except (OSError, ValueError):
+                readable = poller.poll(200)
+            except OSError:
                 return  # closed
-            if readable:
+            if readable and not self._stop.is_set():
                 self._idle.clear()
-                self._guard.trigger()
+                self._wake()
+
+    def _wake(self) -> None:
+        self._woken = time.monotonic()
+        self._guard.trigger()
 
     def _drain(self) -> None:
         """Read and handle datagrams, a batch per executor turn so timers still run under a
         flood; hand the socket back to the watcher once it is empty."""
         clock = self.node.get_clock()
+        # Kernel stamps are on the system clock; simulation time is shifted to it.
+        shift = clock.now().nanoseconds - time.time_ns() if clock.ros_time_is_active else 0
+        latency_ns = round(self.node.cfg.latency_s * 1e9)
         for _ in range(DRAIN_BATCH):
             try:
-                datagram, (host, _) = self.sock.recvfrom(MAX_DATAGRAM)
-            except (BlockingIOError, OSError):
+                datagram, ancillary, _, (host, _) = self.sock.recvmsg(MAX_DATAGRAM, _ANCILLARY)
+            except (BlockingIOError, InterruptedError):
                 self._idle.set()
                 return
-            self.handle(datagram, host, clock.now().nanoseconds)
-        self._guard.trigger()
+            except OSError as exc:
+                self.node.get_logger().error(f'udp: receive failed: {exc}',
+                                             throttle_duration_sec=1.0)
+                self._idle.set()
+                return
+            arrived = kernel_stamp_ns(ancillary)
+            arrived = time.time_ns() if arrived is None else arrived
+            self.handle(datagram, host, max(arrived + shift, 0), latency_ns)
+        self._wake()
 
-    def handle(self, datagram: bytes, host: str, received_ns: int) -> None:
+    def handle(self, datagram: bytes, host: str, received_ns: int, latency_ns: int = 0) -> None:
         """One datagram: captured if asked, parsed, its poses conditioned and published."""
         if self.capture is not None and self.receiver.allowed(host):
             self.capture.write(received_ns, datagram)
-        got = self.receiver.receive(datagram, host)
-        stamp = None
-        if self.config.stamp == 'frame' and got.frame_number is not None:
-            stamp = self.receiver.frame_stamp_ns(got.frame_number)
+        got = self.receiver.receive(datagram, host, received_ns, latency_ns)
+        if got.refusal is not None:
+            self._warn(host, got.refusal)
+        if got.reanchored:
+            self.node.reset_tracks(f'the frame numbering restarted at {got.frame_number}')
         for pose in got.poses:
-            self.node.on_sample(pose.body, stamp, pose.position, pose.quaternion, received_ns)
+            self.node.on_sample(pose.body, got.stamp_ns, pose.position, pose.quaternion,
+                                received_ns)
         for body in got.occluded:
             self.node.on_occluded(body)
+
+    def _warn(self, host: str, refusal: str) -> None:
+        counts = {k: v for k, v in self.as_dict().items()
+                  if v and k not in ('packets', 'objects', 'bodies', 'dropped_frames')}
+        self.node.get_logger().warning(f'udp: dropped from {host}: {refusal} ({counts} so far)',
+                                       throttle_duration_sec=1.0)
 
     def close(self) -> None:
         self._stop.set()
@@ -107,7 +166,7 @@ class UdpInput:
             self.capture.close()
 
     def as_dict(self) -> dict[str, int]:
-        return self.receiver.as_dict()
+        return {**self.receiver.as_dict(), 'rearms': self.rearms}
 
 
 class ReplayInput:

@@ -1,20 +1,48 @@
 """The live Vicon UDP input, without the socket (pure: no ROS): allow-list, parsing, frame
-numbering and the occlusion rules of a stream that has no occlusion flag.
+numbering and stamps, the bodies that get topics, and the occlusion rules of a stream that has
+no occlusion flag.
 
 Tracker sends no "occluded" bit: a lost object is either missing from the frame or repeats its
-last pose bit for bit (``formats.md``). Both are counted per body and not passed on; frame gaps
-and repeats come from the frame numbers (:class:`~quad_core.vicon_stream.StreamCounters`).
+last pose bit for bit (``formats.md``). Both are counted per body and not passed on; frame gaps,
+repeats, restarts and implausible jumps come from the frame numbers against the receive clock
+(:class:`~quad_core.vicon_stream.StreamCounters`).
+
+Frame stamps (``stamp: frame``) are ``frame_number × frame_period_s`` where that lies on the
+receive clock (the simulator numbers its frames on the clock it shares with the bridge, so
+lockstep stays bit-exact); otherwise the numbering is anchored on the receive time of its
+first frame and never runs ahead of the arrivals (a live Tracker's own clock). A restart or a
+re-anchored numbering anchors again on the frame that began it.
 """
 
 from __future__ import annotations
 
+import ipaddress
 from collections import Counter
 from dataclasses import dataclass, field
 
 from quad_core.config import spec
 from quad_core.mocap_frames import UP_AXES, to_enu
-from quad_core.vicon_stream import DEFAULT_PORT, StreamCounters, ViconObject, parse, pose_of
+from quad_core.vicon_stream import (
+    ANCHORS,
+    CONSENSUS,
+    DEFAULT_PORT,
+    FRAME_SLACK_NS,
+    MIN_FRAME_PERIOD_NS,
+    USED,
+    StreamCounters,
+    ViconObject,
+    parse,
+    pose_of,
+)
 from quad_mocap_bridge.sources import BodyPose, body_name
+
+#: Frame stamps within this of the receive clock are taken as they are (``frame × period``).
+ABSOLUTE_WINDOW_NS = 1_000_000_000
+#: How the log words a refused frame number.
+REFUSALS = {'stale': 'not after the last one (repeated or reordered)',
+            'jump': 'further ahead than the receive clock allows'}
+#: Refused senders counted one by one; any more are counted together under ``other``.
+MAX_SOURCES = 64
 
 
 @dataclass(frozen=True)
@@ -24,12 +52,18 @@ class UdpConfig:
     #: Local address to bind (0.0.0.0: every interface).
     address: str = spec('0.0.0.0')
     port: int = spec(DEFAULT_PORT, low=1, high=65535)
-    #: Source IPv4 addresses accepted; empty: any. Others are dropped and counted.
+    #: Source IPv4 addresses accepted; others are dropped and counted. Empty: any, which a
+    #: non-loopback ``address`` accepts only with ``allow_any``.
     allow: tuple[str, ...] = spec(())
-    #: ``receive``: stamp = receive time − latency_s; ``frame``: frame_number × frame_period_s
-    #: on the node's clock (lockstep with the simulator).
+    #: Take datagrams from any sender on a non-loopback address (an empty ``allow``).
+    allow_any: bool = spec(False)
+    #: ``receive``: stamp = the kernel's receive time − latency_s; ``frame``: frame_number ×
+    #: frame_period_s on the node's clock (lockstep with the simulator), re-anchored on
+    #: restarts.
     stamp: str = spec('receive', choices=('receive', 'frame'))
-    frame_period_s: float = spec(0.01, low=1e-6, high=10.0, unit='s')
+    #: The source's frame period: the frame stamps' unit, and (``stamp: frame``) how fast a
+    #: frame number may advance on the receive clock.
+    frame_period_s: float = spec(0.01, low=1e-4, high=1.0, unit='s')
     #: The source's vertical axis.
     up: str = spec('z', choices=UP_AXES)
     #: A pose repeated bit for bit is an occluded object (Tracker's behaviour); turn off for a
@@ -37,10 +71,30 @@ class UdpConfig:
     repeat_is_occlusion: bool = spec(True)
     #: Record every datagram received to this capture file; empty: do not record.
     capture_path: str = spec('')
-    #: Bodies (besides ``body``) to publish from the start, so that subscribers have matched
-    #: before their first pose; others get their topic when first seen (and their first
-    #: poses may reach no one yet).
+    #: Bodies (besides ``body``) to publish, from the start, so that subscribers have matched
+    #: before their first pose. Objects of other names are dropped and counted.
     bodies: tuple[str, ...] = spec(())
+    #: Also publish bodies first seen in the stream (``/vrpn_mocap/<name>/pose``), up to
+    #: ``max_bodies`` in all; their first poses may reach no subscriber yet.
+    new_bodies: bool = spec(False)
+    #: The most bodies with a topic (configured ones included); objects of others are counted.
+    max_bodies: int = spec(32, low=1, high=1000)
+
+    def __post_init__(self) -> None:
+        for source in self.allow:
+            try:
+                ipaddress.IPv4Address(source)
+            except ValueError:
+                raise ValueError(f'udp.allow: {source!r} is not an IPv4 address') from None
+
+    def open_to_anyone(self) -> bool:
+        """Whether any host but this one could send: a non-loopback address, no allow-list."""
+        if self.allow:
+            return False
+        try:
+            return not ipaddress.IPv4Address(self.address).is_loopback
+        except ValueError:
+            return True  # a host name: what it resolves to is not known here
 
 
 @dataclass(frozen=True)
@@ -49,10 +103,17 @@ class Received:
 
     #: None when refused or unreadable.
     frame_number: int | None
-    #: New poses, ENU metres.
+    #: The frame stamp in ns (``stamp: frame``); None: the receive time less latency.
+    stamp_ns: int | None
+    #: New poses, ENU metres, of bodies that have a topic.
     poses: list[BodyPose]
     #: Bodies known from earlier frames that this one lost (missing, or a repeated pose).
     occluded: list[str]
+    #: The frame stamps started again from this frame (a restart, a re-anchored numbering):
+    #: earlier stamps do not order later ones.
+    reanchored: bool = False
+    #: Why the datagram, or some of its objects, was not used (for the log); None: all used.
+    refusal: str | None = None
 
 
 @dataclass
@@ -60,29 +121,59 @@ class ViconReceiver:
     """Turns datagrams into body poses, counting everything it does not pass on."""
 
     config: UdpConfig = field(default_factory=UdpConfig)
-    stream: StreamCounters = field(default_factory=StreamCounters)
+    #: The bodies that have a topic; more join when ``config.new_bodies`` (up to the cap).
+    bodies: set[str] = field(default_factory=set)
+    #: The conditioner's ``max_future_s`` and ``reacquire_poses``, in the frame numbering's
+    #: terms.
+    slack_ns: int = FRAME_SLACK_NS
+    consensus: int = CONSENSUS
+    stream: StreamCounters = field(init=False)
     #: Datagrams dropped because their source is not allowed, by source address.
     refused: Counter = field(default_factory=Counter)
     #: Per body: frames it was missing from, and poses repeated bit for bit (occluded).
     missing: Counter = field(default_factory=Counter)
     repeated: Counter = field(default_factory=Counter)
+    #: Objects dropped: of bodies not configured, and of new bodies past ``max_bodies``.
+    unknown_objects: int = 0
+    over_cap_objects: int = 0
     _last: dict[str, ViconObject] = field(default_factory=dict)
+    #: Frame stamps: ``frame × period + _offset_ns`` (0 while the numbering is on the clock).
+    _offset_ns: int = 0
+    _absolute: bool = True
+
+    def __post_init__(self) -> None:
+        self.bodies = set(self.bodies) | set(self.config.bodies)
+        self._period_ns = round(self.config.frame_period_s * 1e9)
+        # In receive mode the frame number stamps nothing: it only has to keep to Tracker's
+        # fastest rate.
+        frame = self.config.stamp == 'frame'
+        self.stream = StreamCounters(self._period_ns if frame else MIN_FRAME_PERIOD_NS,
+                                     self.slack_ns, self.consensus)
 
     def allowed(self, source: str) -> bool:
         """Whether datagrams from IP ``source`` are taken."""
         return not self.config.allow or source in self.config.allow
 
-    def receive(self, datagram: bytes, source: str) -> Received:
-        """What one datagram from IP ``source`` brings."""
+    def receive(self, datagram: bytes, source: str, received_ns: int,
+                latency_ns: int = 0) -> Received:
+        """What one datagram from IP ``source``, received at ``received_ns``, brings."""
         if not self.allowed(source):
-            self.refused[source] += 1
-            return Received(None, [], [])
+            known = source in self.refused or len(self.refused) < MAX_SOURCES
+            self.refused[source if known else 'other'] += 1
+            return Received(None, None, [], [], refusal='refused source')
         packet = parse(datagram)
-        if not self.stream.count(packet):
-            return Received(packet.frame_number, [], [])
-        poses, occluded, seen = [], [], set()
+        verdict = self.stream.count(packet, received_ns)
+        if verdict not in USED:
+            why = f'bad datagram ({packet.error})' if verdict == 'bad' else \
+                f'frame {packet.frame_number}: {REFUSALS[verdict]}'
+            return Received(packet.frame_number, None, [], [], refusal=why)
+        stamp = self._frame_stamp(packet.frame_number, received_ns, latency_ns, verdict)
+        poses, occluded, seen, refusal = [], [], set(), None
         for obj in packet.objects:
             body = body_name(obj.name)
+            if not self._has_topic(body):
+                refusal = f'an object of {body!r}, which has no topic'
+                continue
             seen.add(body)
             if self.config.repeat_is_occlusion and self._last.get(body) == obj:
                 self.repeated[body] += 1
@@ -91,18 +182,45 @@ class ViconReceiver:
             self._last[body] = obj
             position, quaternion = to_enu(*pose_of(obj), self.config.up)
             poses.append(BodyPose(body, position, quaternion))
-        if packet.error is None:  # a bad packet's missing objects may just be cut off
-            for body in sorted(self._last.keys() - seen):
-                self.missing[body] += 1
-                occluded.append(body)
-        return Received(packet.frame_number, poses, occluded)
+        for body in sorted(self._last.keys() - seen):
+            self.missing[body] += 1
+            occluded.append(body)
+        reanchored = self.config.stamp == 'frame' and verdict in ('restart', 'reanchor')
+        return Received(packet.frame_number, stamp, poses, occluded, reanchored, refusal)
 
-    def frame_stamp_ns(self, frame_number: int) -> int:
-        """The lockstep stamp of a frame: frame_number × frame_period_s, in integer ns."""
-        return frame_number * round(self.config.frame_period_s * 1e9)
+    def _has_topic(self, body: str) -> bool:
+        """Whether ``body`` has (or now gets) a topic; its objects are counted if not."""
+        if body in self.bodies:
+            return True
+        if not self.config.new_bodies:
+            self.unknown_objects += 1
+            return False
+        if len(self.bodies) >= self.config.max_bodies:
+            self.over_cap_objects += 1
+            return False
+        self.bodies.add(body)
+        return True
+
+    def _frame_stamp(self, frame: int, received_ns: int, latency_ns: int,
+                     verdict: str) -> int | None:
+        """The frame stamp of a used packet in ns (``stamp: frame``); None otherwise."""
+        if self.config.stamp != 'frame':
+            return None
+        on_clock = frame * self._period_ns
+        if verdict in ANCHORS:
+            self._absolute = abs(on_clock - received_ns) <= ABSOLUTE_WINDOW_NS
+            self._offset_ns = 0 if self._absolute else received_ns - on_clock
+        if self._absolute:
+            return on_clock
+        # A frame cannot arrive before it was taken: a frame clock running ahead of the
+        # receiver's is pulled back to the arrival, so stamps never lead it.
+        self._offset_ns = min(self._offset_ns, received_ns - on_clock)
+        return on_clock + self._offset_ns - latency_ns
 
     def as_dict(self) -> dict[str, int]:
         """Stream counters and the totals of the per-source and per-body ones."""
         return {**self.stream.as_dict(), 'refused_sources': sum(self.refused.values()),
                 'missing_objects': sum(self.missing.values()),
-                'repeated_poses': sum(self.repeated.values())}
+                'repeated_poses': sum(self.repeated.values()),
+                'unknown_objects': self.unknown_objects,
+                'over_cap_objects': self.over_cap_objects, 'bodies': len(self.bodies)}
