@@ -5,7 +5,12 @@ loops, and a malformed file refused at start naming its line and column."""
 
 from __future__ import annotations
 
+import os
+import pickle
+import signal
 import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -233,3 +238,201 @@ def test_replay_at_recorded_timing_looped_and_a_bad_file_refused(tmp_path, env, 
         kill(proc)
     assert proc.returncode == 2, err
     assert f'{bad}:3:2: ' in err and 'not a number' in err and 'Traceback' not in err
+
+
+def counts_of(status: dict, *keys: str) -> dict[str, int]:
+    return {k: int(status.get(k, -1)) for k in keys}
+
+
+#: Sends a schedule of datagrams (and signals to a process) at their times, from its own
+#: process; real-time priority if the system allows it (it tells which), so that a busy machine
+#: delays the bridge, not the sender: a Tracker sends each frame as it takes it.
+SENDER = r"""
+import os, pickle, signal, socket, sys, time
+schedule = pickle.load(open(sys.argv[1], 'rb'))
+try:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+    print('realtime', flush=True)
+except (AttributeError, OSError):
+    print('normal', flush=True)
+socks = {}
+start = time.monotonic() + 0.2
+for due, what, arg in schedule:
+    while time.monotonic() < start + due:
+        time.sleep(0.0002)
+    if what == 'signal':
+        os.kill(*arg)
+        continue
+    source, port, data = arg
+    if source not in socks:
+        socks[source] = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        socks[source].bind((source, 0))
+    socks[source].sendto(data, ('127.0.0.1', port))
+print('sent', len(schedule), flush=True)
+"""
+
+
+def send(tmp_path: Path, env: dict, schedule: list) -> subprocess.Popen:
+    """Start the sender on ``schedule``: (due s, 'send', (source, port, bytes)) or (due s,
+    'signal', (pid, signal)); it prints 'realtime' or 'normal', then 'sent N'."""
+    (tmp_path / 'schedule.pkl').write_bytes(pickle.dumps(schedule))
+    (tmp_path / 'sender.py').write_text(SENDER)
+    return subprocess.Popen([sys.executable, str(tmp_path / 'sender.py'),
+                             str(tmp_path / 'schedule.pkl')], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+
+
+def helix(t: float, speed: float = 4.0, radius: float = 2.0) -> np.ndarray:
+    """A flight: a helix of ``radius`` m flown at ``speed`` m/s, climbing 0.1 m/s."""
+    w = speed / radius
+    return np.array([radius * np.cos(w * t), radius * np.sin(w * t), 1.0 + 0.1 * t])
+
+
+def test_udp_faults_leave_the_genuine_stream_flowing(tmp_path, env, probe, body):
+    """Frame stamps, 100 Hz, from one allowed sender, through: a first pose at 1e6 m and a
+    wrong first pose at 150 m (finding 2), one datagram 2^24 frames ahead (finding 1), a flood
+    of garbage, of repeated frames carrying new names and of datagrams from a refused sender,
+    with more names in the genuine datagrams (finding 5), and a Vicon restart (finding 7).
+    Every genuine pose from the third after the wrong first one is published, and each
+    refusal is counted by its reason only."""
+    port, ticks, restart = free_port(), 100, 60
+    bridge = start_bridge(env, *params(body=body, source='udp', diagnostics_period_s=0.2, **{
+        'udp.address': '127.0.0.1', 'udp.port': port, 'udp.allow': "['127.0.0.1']",
+        'udp.stamp': 'frame', 'udp.frame_period_s': 0.01}))
+    got = listen(probe, body)
+    rng = np.random.default_rng(7)
+    q = (1.0, 0.0, 0.0, 0.0)
+    sent, schedule = {}, []
+
+    def at(due: float, data: bytes, source: str = '127.0.0.1') -> None:
+        schedule.append((due, 'send', (source, port, data)))
+
+    for k in range(ticks):
+        frame = 5000 + k if k < restart else k - restart  # the Tracker restarted at tick 60
+        sent[k] = {0: np.array([1e6, 0.0, 1.0]), 1: np.array([150.0, 0.0, 1.0])}.get(
+            k, helix(k * 0.01))
+        objects = [object_of(body, sent[k], q)]
+        if 30 <= k < 50:
+            objects += [object_of(f'k{k}_{i}', sent[k], q) for i in range(2)]
+        at(k * 0.01, encode(frame, objects))
+        if k == 20:
+            at(k * 0.01 + 0.001, encode(frame + 2**24, [object_of(body, (9.0, 9.0, 9.0), q)]))
+        if 30 <= k < 50:
+            for i in range(50):
+                size = int(rng.choice([256, 512, 1024, 100, 1025]))
+                at(k * 0.01 + 0.001, rng.bytes(size))
+                at(k * 0.01 + 0.001, encode(frame, [
+                    ViconObject(f'n{k}_{i}_{j}', (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+                    for j in range(3)]))
+            at(k * 0.01 + 0.002, encode(frame + 1, [object_of(body, (5.0, 5.0, 5.0), q)]),
+               '127.0.0.2')
+    source = None
+    try:
+        wait_for_bridge(probe, body)
+        probe.spin_until(lambda: False, 0.5)
+        source = send(tmp_path, env, schedule)
+        done = lambda: last_status(probe, body).get('received') == str(ticks)  # noqa: E731
+        assert probe.spin_until(done, START_S), last_status(probe, body)
+        out, _ = source.communicate(timeout=START_S)
+        probe.spin_until(lambda: len(got) >= ticks - 3, 2.0)  # best effort: some may be lost
+        topics = {name for name, _ in probe.node.get_topic_names_and_types()}
+        code, err = stop(bridge)
+    finally:
+        kill(bridge, *([source] if source else []))
+    assert code == 0, err
+    assert f'sent {len(schedule)}' in out, out
+    track, udp = last_status(probe, body), last_status(probe, 'udp')
+    assert counts_of(track, 'received', 'published', 'out_of_range', 'outliers', 'reacquired',
+                     'out_of_order', 'future', 'non_finite') == {
+        'received': ticks, 'published': ticks - 3, 'out_of_range': 1, 'outliers': 2,
+        'reacquired': 1, 'out_of_order': 0, 'future': 0, 'non_finite': 0}
+    assert counts_of(udp, 'packets', 'frame_jumps', 'restarts', 'stale_frames',
+                     'dropped_frames', 'bad_packets', 'refused_sources', 'unknown_objects',
+                     'bodies') == {
+        'packets': ticks + 1 + 1000, 'frame_jumps': 1, 'restarts': 1, 'stale_frames': 1000,
+        'dropped_frames': 0, 'bad_packets': 1000, 'refused_sources': 20,
+        'unknown_objects': 40, 'bodies': 1}
+    # What the probe got (best effort may lose some) is the genuine stream, in order.
+    expected = [sent[1]] + [sent[k] for k in range(4, ticks)]
+    rows = [[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in got]
+    matched = [next(i for i, e in enumerate(expected) if np.allclose(r, e, rtol=0, atol=1e-9))
+               for r in rows]
+    assert len(got) >= ticks // 2 and matched == sorted(set(matched))
+    stamps = [m.stamp_ns(p.header.stamp) for p in got]
+    assert all(b > a for a, b in zip(stamps, stamps[1:]))
+    assert not [t for t in topics if t.startswith(('/vrpn_mocap/k', '/vrpn_mocap/n'))]
+    assert 'further ahead than the receive clock allows' in err and 'restarted' in err
+
+
+@pytest.fixture
+def busy_loops():
+    """Two busy loops (``yes > /dev/null``) beside the test, one per core of a 2-core machine."""
+    procs = [subprocess.Popen(['yes'], stdout=subprocess.DEVNULL) for _ in range(2)]
+    try:
+        yield procs
+    finally:
+        for proc in procs:
+            proc.kill()
+            proc.wait()
+
+
+def test_kernel_stamps_keep_the_spacing_of_a_backlog(tmp_path, env, probe, busy_loops):
+    """Finding 6: stamped when the executor drained the socket, a backlog squeezed 5 ms spacing
+    to 0.4 ms and the speed gate rejected real poses. A 200 Hz, 4 m/s flight replayed at 1×
+    beside two busy loops, the bridge stopped for 40 frames (SIGSTOP) so that a backlog forms
+    whatever the machine's speed: every pose is received and none is rejected. (Where the
+    sender cannot have real-time priority, the loops are niced instead, so that they delay the
+    bridge and not the sender.)"""
+    port, frames = free_port(), 800
+    bridge = start_bridge(env, *params(body='quad', source='udp', diagnostics_period_s=0.2, **{
+        'udp.address': '127.0.0.1', 'udp.port': port, 'udp.allow': "['127.0.0.1']"}))
+    q = (1.0, 0.0, 0.0, 0.0)
+    schedule = [(k / 200.0, 'send', ('127.0.0.1', port,
+                                     encode(k, [object_of('quad', helix(k / 200.0), q)])))
+                for k in range(frames)]
+    schedule.insert(340, (339.5 / 200.0, 'signal', (bridge.pid, signal.SIGCONT)))
+    schedule.insert(300, (299.5 / 200.0, 'signal', (bridge.pid, signal.SIGSTOP)))
+    source = None
+    try:
+        wait_for_bridge(probe, 'quad')
+        probe.spin_until(lambda: False, 0.5)
+        source = send(tmp_path, env, schedule)
+        if source.stdout.readline().strip() != 'realtime':
+            for loop in busy_loops:
+                os.setpriority(os.PRIO_PROCESS, loop.pid, 19)
+        done = lambda: last_status(probe, 'quad').get('received') == str(frames)  # noqa: E731
+        assert probe.spin_until(done, START_S), last_status(probe, 'quad')
+        out, _ = source.communicate(timeout=START_S)
+        code, err = stop(bridge)
+    finally:
+        bridge.send_signal(signal.SIGCONT)
+        kill(bridge, *([source] if source else []))
+    assert code == 0, err
+    assert f'sent {len(schedule)}' in out, out
+    track = last_status(probe, 'quad')
+    assert counts_of(track, 'received', 'published', 'outliers', 'out_of_order') == {
+        'received': frames, 'published': frames, 'outliers': 0, 'out_of_order': 0}
+    assert last_status(probe, 'udp')['packets'] == str(frames)
+
+
+@pytest.mark.parametrize('address, allow, starts', [
+    ('0.0.0.0', '', False), ('0.0.0.0', 'udp.allow_any:=true', True),
+    ('127.0.0.1', '', True)])
+def test_an_open_bind_needs_an_allow_list_or_allow_any(env, address, allow, starts):
+    """Finding 5: with the default empty allow-list any sender on the network was taken."""
+    args = ['-p', 'source:=udp', '-p', f'udp.address:={address}', '-p',
+            f'udp.port:={free_port()}', *(['-p', allow] if allow else [])]
+    bridge = start_bridge(env, *args)
+    try:
+        if not starts:
+            _, err = bridge.communicate(timeout=START_S)
+            assert bridge.returncode == 2, err
+            assert 'udp.allow' in err and 'udp.allow_any' in err and 'Traceback' not in err
+            return
+        deadline, line = time.monotonic() + START_S, ''
+        while 'No pose received' not in line and time.monotonic() < deadline:  # spinning
+            line = bridge.stderr.readline()
+        code, err = stop(bridge)
+        assert 'No pose received' in line and code == 0, line + err
+    finally:
+        kill(bridge)

@@ -1,7 +1,8 @@
 """The mocap bridge node over real Fast DDS, in separate processes.
 
 A publisher process feeds /quad_sim/mocap/pose (best effort) with good poses and a NaN, a
-non-unit quaternion, an out-of-order and a repeated stamp, and an outlier jump; the bridge runs
+non-unit quaternion, an out-of-order and a repeated stamp, an outlier jump, a pose stamped an
+hour ahead of the bridge's clock and one at 1e300 m; the bridge runs
 as its own process; this process subscribes to its output and /diagnostics, and calls its
 parameter services. Each test has a ROS domain of its own, loopback only.
 """
@@ -92,8 +93,11 @@ def stream() -> tuple[list, list]:
              sample(9, 5.0),                           # 490 m/s: outlier
              sample(10, 0.10),
              sample(10, 0.10),                         # repeated stamp
-             sample(11, 0.11)]
-    good = [0, 1, 2, 3, 4, 6, 8, 11, 13]
+             sample(11, 0.11),
+             [int(time.time()) + 3600, 0, [0.12, -0.5, 1.25], list(UNIT)],  # an hour ahead
+             sample(12, 1e300),                        # absurd
+             sample(13, 0.13)]
+    good = [0, 1, 2, 3, 4, 6, 8, 11, 13, 16]
     return sent, good
 
 
@@ -226,9 +230,9 @@ def test_good_poses_out_unchanged_rejections_counted(tmp_path, env, probe, body)
 
     last = probe.status(body)[-1]
     assert {k: int(last[k]) for k in ('received', 'published', 'non_finite', 'bad_quaternion',
-                                      'out_of_order', 'outliers')} == {
-        'received': 14, 'published': 9, 'non_finite': 1, 'bad_quaternion': 1,
-        'out_of_order': 2, 'outliers': 1}
+                                      'out_of_order', 'outliers', 'future', 'out_of_range')} == {
+        'received': 17, 'published': 10, 'non_finite': 1, 'bad_quaternion': 1,
+        'out_of_order': 2, 'outliers': 1, 'future': 1, 'out_of_range': 1}
     assert int(last['stale_events']) >= 1 and last['level'] == b'\x01'  # WARN: stale
     assert f'No updated pose for {body} for' in last['message']
     rejecting = [s for s in probe.status(body) if 'rejected in the last period' in s['message']]
