@@ -181,9 +181,12 @@ def test_replayed_csv_and_the_same_data_over_udp_publish_the_same_poses(tmp_path
 
 
 def test_replay_publishes_every_body_from_the_start_and_waits_for_each(tmp_path, env, probe):
+    """As fast as possible, too: a replay's stamps run ahead of the clock, which max_future_s
+    must not refuse (it is for live sources)."""
     bridge = start_bridge(env, *params(body='quad', source='replay', diagnostics_period_s=0.1,
                                        **{'replay.path': str(DATA / 'nexus_segments.csv'),
-                                          'replay.wait_subscribers': 1}))
+                                          'replay.wait_subscribers': 1,
+                                          'replay.rate_factor': 0.0}))
     quad = listen(probe, 'quad')
     try:
         # The file's other body has its publisher before its first pose, so a subscriber can match.
@@ -199,7 +202,8 @@ def test_replay_publishes_every_body_from_the_start_and_waits_for_each(tmp_path,
     finally:
         kill(bridge)
     assert code == 0, err
-    assert last_status(probe, 'replay')['frames_sent'] == '20'
+    replay = last_status(probe, 'replay')
+    assert (replay['frames_sent'], replay['poses_published']) == ('20', '38')
 
 
 def test_replay_at_recorded_timing_looped_and_a_bad_file_refused(tmp_path, env, probe):

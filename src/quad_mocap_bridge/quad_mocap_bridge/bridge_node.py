@@ -15,6 +15,7 @@ stale, and a jump back in time resets every track.
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 import sys
 import time
@@ -98,9 +99,14 @@ class BridgeConfig(ConditionerConfig):
         return self.output_topic or f'/vrpn_mocap/{self.body}/pose'
 
     def conditioner(self) -> ConditionerConfig:
-        """The conditioner's part of the parameters."""
+        """The conditioner's part of the parameters. A replay re-times its stamps (at
+        ``replay.rate_factor``, 0 as fast as possible), so they may run ahead of the clock:
+        ``max_future_s`` is for the live sources."""
         names = [f.name for f in dataclasses.fields(ConditionerConfig)]
-        return ConditionerConfig(**{n: getattr(self, n) for n in names})
+        values = {n: getattr(self, n) for n in names}
+        if self.source == 'replay':
+            values['max_future_s'] = math.inf
+        return ConditionerConfig(**values)
 
 
 @dataclass
