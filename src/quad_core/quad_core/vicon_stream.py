@@ -15,6 +15,7 @@ from __future__ import annotations
 import struct
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -30,7 +31,10 @@ NAME_BYTES = 24
 _HEADER = struct.Struct('<IB')
 _ITEM = struct.Struct('<BH')
 _OBJECT = struct.Struct(f'<{NAME_BYTES}s6d')
+#: An item's header and an object, read in one call.
+_ITEM_OBJECT = struct.Struct(f'<BH{NAME_BYTES}s6d')
 OBJECT_SIZE = _OBJECT.size  # 72
+_MM = length_scale('mm')
 #: A frame number this far below the last one is a restart of the source, not a late packet.
 RESTART_FRAMES = 100
 #: The shortest frame period a Tracker streams at (2 kHz): how fast, at most, a frame number
@@ -52,8 +56,7 @@ USED = ('first', 'new', 'restart', 'reanchor')
 ANCHORS = ('first', 'restart', 'reanchor')
 
 
-@dataclass(frozen=True)
-class ViconObject:
+class ViconObject(NamedTuple):
     """One tracked object of a frame, in Vicon's units and convention."""
 
     #: Subject name, at most 24 bytes of UTF-8.
@@ -64,9 +67,12 @@ class ViconObject:
     rotation_rad: tuple[float, float, float]
 
 
-@dataclass(frozen=True)
-class Packet:
-    """What :func:`parse` read from one datagram: all of it, or (a bad one) nothing."""
+class Packet(NamedTuple):
+    """What :func:`parse` read from one datagram: all of it, or (a bad one) nothing.
+
+    Named tuples, as :class:`ViconObject`: a datagram is parsed in microseconds, and a frozen
+    dataclass costs twice a tuple to build.
+    """
 
     #: None for a bad datagram.
     frame_number: int | None
@@ -76,6 +82,13 @@ class Packet:
     error: str | None = None
     #: Items of an unknown ID, skipped by their size.
     skipped_items: int = 0
+
+
+#: Builds a named tuple from a tuple of all its fields in one C call: a named tuple's own
+#: constructor is a Python function, a tenth of the time of a datagram on the UDP path.
+_new = tuple.__new__
+#: The packet of a bad datagram, by reason.
+_BAD = {reason: Packet(None, (), reason) for reason in REASONS}
 
 
 def encode(frame_number: int, objects: list[ViconObject] | tuple[ViconObject, ...],
@@ -98,54 +111,41 @@ def encode(frame_number: int, objects: list[ViconObject] | tuple[ViconObject, ..
 def parse(data: bytes) -> Packet:
     """Read a datagram; never raises. It must be what the format fixes, all of it: a block of
     :data:`BLOCK_SIZES` bytes, items that fit, 72-byte objects with NUL-padded UTF-8 names,
-    and zeros after the last item; else it is bad (its reason) and brings nothing."""
+    and zeros after the last item (a name's NUL padding too); else it is bad (its reason)
+    and brings nothing."""
     n = len(data)
     if n > MAX_PACKET:
-        return _bad('oversized')
+        return _BAD['oversized']
     if n < _HEADER.size:
-        return _bad('truncated_header')
+        return _BAD['truncated_header']
     if n not in BLOCK_SIZES:
-        return _bad('bad_block_size')
+        return _BAD['bad_block_size']
     frame_number, items = _HEADER.unpack_from(data, 0)
     objects: list[ViconObject] = []
     offset, skipped = _HEADER.size, 0
     for _ in range(items):
         if offset + _ITEM.size > n:
-            return _bad('truncated_item')
+            return _BAD['truncated_item']
         item_id, size = _ITEM.unpack_from(data, offset)
-        offset += _ITEM.size
-        if offset + size > n:
-            return _bad('truncated_item')
+        if offset + _ITEM.size + size > n:
+            return _BAD['truncated_item']
         if item_id != OBJECT_ID:
-            skipped, offset = skipped + 1, offset + size
+            skipped, offset = skipped + 1, offset + _ITEM.size + size
             continue
         if size != OBJECT_SIZE:
-            return _bad('bad_object_size')
-        obj = _object(data, offset)
-        if obj is None:
-            return _bad('bad_name')
-        objects.append(obj)
-        offset += size
+            return _BAD['bad_object_size']
+        item = _ITEM_OBJECT.unpack_from(data, offset)  # id, size, name, 3 mm, 3 rad
+        name, _, pad = item[2].partition(b'\0')
+        if not name or pad.count(0) != len(pad):
+            return _BAD['bad_name']
+        try:
+            objects.append(_new(ViconObject, (name.decode('utf-8'), item[3:6], item[6:9])))
+        except UnicodeDecodeError:
+            return _BAD['bad_name']
+        offset += _ITEM.size + size
     if data.count(0, offset) != n - offset:
-        return _bad('bad_padding')
-    return Packet(frame_number, tuple(objects), None, skipped)
-
-
-def _bad(reason: str) -> Packet:
-    return Packet(None, (), reason)
-
-
-def _object(data: bytes, offset: int) -> ViconObject | None:
-    """The object item at ``offset``; None when its name is empty, not UTF-8 or not padded
-    with NULs only."""
-    raw, tx, ty, tz, rx, ry, rz = _OBJECT.unpack_from(data, offset)
-    name, _, pad = raw.partition(b'\0')
-    if not name or pad.count(0) != len(pad):
-        return None
-    try:
-        return ViconObject(name.decode('utf-8'), (tx, ty, tz), (rx, ry, rz))
-    except UnicodeDecodeError:
-        return None
+        return _BAD['bad_padding']
+    return _new(Packet, (frame_number, tuple(objects), None, skipped))
 
 
 @dataclass
@@ -256,11 +256,18 @@ class StreamCounters:
 
 def pose_of(obj: ViconObject) -> tuple[np.ndarray, np.ndarray]:
     """(position (3,) m, quaternion (4,) w, x, y, z) of an object, in Vicon's Z-up world."""
-    return (np.array(obj.translation_mm) * length_scale('mm'),
-            np.array(quat_xyz(*obj.rotation_rad)))
+    position, quaternion = pose_floats(obj)
+    return np.array(position), np.array(quaternion)
+
+
+def pose_floats(obj: ViconObject) -> tuple[tuple[float, float, float],
+                                           tuple[float, float, float, float]]:
+    """:func:`pose_of` as plain floats, for the live stream (no numpy per datagram)."""
+    x, y, z = obj.translation_mm
+    return (x * _MM, y * _MM, z * _MM), quat_xyz(*obj.rotation_rad)
 
 
 def object_of(name: str, position: np.ndarray, quaternion: np.ndarray) -> ViconObject:
     """The object Tracker would send for a pose in metres and a unit quaternion (w, x, y, z)."""
-    mm = tuple(float(v) / length_scale('mm') for v in position)
+    mm = tuple(float(v) / _MM for v in position)
     return ViconObject(name, mm, euler_xyz(*(float(v) for v in quaternion)))

@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -85,13 +86,21 @@ class Counters:
         return dataclasses.asdict(self)
 
 
-@dataclass(frozen=True)
-class Pose:
-    """An accepted pose: capture stamp (s), position (3,) m, unit quaternion (w, x, y, z)."""
+class Pose(NamedTuple):
+    """An accepted pose: capture stamp (s), position m and unit quaternion (w, x, y, z), as
+    plain floats (``xyz``, ``wxyz``) and as arrays (``position``, ``quaternion``)."""
 
     stamp: float
-    position: np.ndarray
-    quaternion: np.ndarray
+    xyz: tuple[float, float, float]
+    wxyz: tuple[float, float, float, float]
+
+    @property
+    def position(self) -> np.ndarray:
+        return np.array(self.xyz)
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        return np.array(self.wxyz)
 
 
 def stale_warning(body: str, age_s: float | None) -> str:
@@ -141,7 +150,9 @@ class PoseConditioner:
             return None
         self._note_gap(received)
         norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-        pose = Pose(stamp, np.array(p), np.array(q) / norm)
+        # tuple.__new__: a named tuple's own constructor is a Python function (see vicon_stream)
+        pose = tuple.__new__(Pose, (stamp, p, (q[0] / norm, q[1] / norm, q[2] / norm,
+                                               q[3] / norm)))
         self.last, self.last_received = pose, received
         self._track, self._candidate = (stamp, p), None
         self.counters.published += 1
@@ -149,20 +160,23 @@ class PoseConditioner:
 
     def _check(self, stamp: float, p: tuple, q: tuple, received: float) -> str | None:
         """The name of the failed check's counter, or None when the sample is good."""
-        if not (math.isfinite(stamp) and all(map(math.isfinite, p))
-                and all(map(math.isfinite, q))):
+        finite = math.isfinite
+        if not (finite(stamp) and finite(p[0]) and finite(p[1]) and finite(p[2])
+                and finite(q[0]) and finite(q[1]) and finite(q[2]) and finite(q[3])):
             return 'non_finite'
-        if abs(math.sqrt(sum(c * c for c in q)) - 1.0) > QUATERNION_TOLERANCE:
+        norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        if abs(norm - 1.0) > QUATERNION_TOLERANCE:
             return 'bad_quaternion'
         if max(abs(p[0]), abs(p[1]), abs(p[2])) > self.config.max_position_m:
             return 'out_of_range'
         if stamp > received + self.config.max_future_s:
             return 'future'
-        if self._track is None:
+        track = self._track
+        if track is None:
             return None
-        if stamp <= self._track[0]:
+        if stamp <= track[0]:
             return 'out_of_order'
-        return None if self._follows(self._track, stamp, p) else 'outliers'
+        return None if self._follows(track, stamp, p) else 'outliers'
 
     def _follows(self, before: tuple, stamp: float, p: tuple) -> bool:
         """Whether a pose at ``stamp``, ``p`` may follow ``before`` (stamp, position)."""

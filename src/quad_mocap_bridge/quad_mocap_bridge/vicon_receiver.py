@@ -19,6 +19,7 @@ from __future__ import annotations
 import ipaddress
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from quad_core.config import spec
 from quad_core.mocap_frames import UP_AXES, to_enu
@@ -32,12 +33,14 @@ from quad_core.vicon_stream import (
     StreamCounters,
     ViconObject,
     parse,
-    pose_of,
+    pose_floats,
 )
-from quad_mocap_bridge.sources import BodyPose, body_name
+from quad_mocap_bridge.sources import body_name
 
 #: Frame stamps within this of the receive clock are taken as they are (``frame × period``).
 ABSOLUTE_WINDOW_NS = 1_000_000_000
+#: A named tuple from all its fields in one C call (see :mod:`quad_core.vicon_stream`).
+_new = tuple.__new__
 #: How the log words a refused frame number.
 REFUSALS = {'stale': 'not after the last one (repeated or reordered)',
             'jump': 'further ahead than the receive clock allows'}
@@ -97,16 +100,23 @@ class UdpConfig:
             return True  # a host name: what it resolves to is not known here
 
 
-@dataclass(frozen=True)
-class Received:
-    """What one datagram brought."""
+class UdpPose(NamedTuple):
+    """One body's new pose in a datagram, ENU: position m, unit quaternion (w, x, y, z)."""
+
+    body: str
+    position: tuple[float, float, float]
+    quaternion: tuple[float, float, float, float]
+
+
+class Received(NamedTuple):
+    """What one datagram brought (a named tuple: the UDP path builds one per datagram)."""
 
     #: None when refused or unreadable.
     frame_number: int | None
     #: The frame stamp in ns (``stamp: frame``); None: the receive time less latency.
     stamp_ns: int | None
-    #: New poses, ENU metres, of bodies that have a topic.
-    poses: list[BodyPose]
+    #: New poses of bodies that have a topic.
+    poses: list[UdpPose]
     #: Bodies known from earlier frames that this one lost (missing, or a repeated pose).
     occluded: list[str]
     #: The frame stamps started again from this frame (a restart, a re-anchored numbering):
@@ -168,25 +178,31 @@ class ViconReceiver:
                 f'frame {packet.frame_number}: {REFUSALS[verdict]}'
             return Received(packet.frame_number, None, [], [], refusal=why)
         stamp = self._frame_stamp(packet.frame_number, received_ns, latency_ns, verdict)
-        poses, occluded, seen, refusal = [], [], set(), None
+        poses, occluded, refusal = [], [], None
+        last, bodies, up = self._last, self.bodies, self.config.up
+        repeats = self.config.repeat_is_occlusion
         for obj in packet.objects:
-            body = body_name(obj.name)
-            if not self._has_topic(body):
+            body = obj.name
+            if body not in bodies and not self._has_topic(body := body_name(body)):
                 refusal = f'an object of {body!r}, which has no topic'
                 continue
-            seen.add(body)
-            if self.config.repeat_is_occlusion and self._last.get(body) == obj:
+            if repeats and last.get(body) == obj:
                 self.repeated[body] += 1
                 occluded.append(body)
-                continue
-            self._last[body] = obj
-            position, quaternion = to_enu(*pose_of(obj), self.config.up)
-            poses.append(BodyPose(body, position, quaternion))
-        for body in sorted(self._last.keys() - seen):
-            self.missing[body] += 1
-            occluded.append(body)
-        reanchored = self.config.stamp == 'frame' and verdict in ('restart', 'reanchor')
-        return Received(packet.frame_number, stamp, poses, occluded, reanchored, refusal)
+            else:
+                last[body] = obj
+                position, quaternion = pose_floats(obj)
+                if up != 'z':
+                    position, quaternion = to_enu(position, quaternion, up)
+                poses.append(_new(UdpPose, (body, position, quaternion)))
+        if len(poses) + len(occluded) < len(last):  # a known body missing from the frame
+            seen = {p.body for p in poses} | set(occluded)
+            for body in sorted(last.keys() - seen):
+                self.missing[body] += 1
+                occluded.append(body)
+        reanchored = verdict in ('restart', 'reanchor') and self.config.stamp == 'frame'
+        return _new(Received, (packet.frame_number, stamp, poses, occluded, reanchored,
+                               refusal))
 
     def _has_topic(self, body: str) -> bool:
         """Whether ``body`` has (or now gets) a topic; its objects are counted if not."""
