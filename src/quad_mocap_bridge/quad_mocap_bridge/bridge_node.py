@@ -17,8 +17,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import struct
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import rclpy
@@ -32,6 +34,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.serialization import serialize_message
 
 from quad_core import messages as m
 from quad_core.config import ConfigError, spec
@@ -109,6 +112,41 @@ class BridgeConfig(ConditionerConfig):
         return ConditionerConfig(**values)
 
 
+class PoseWire:
+    """PoseStamped (frame ``world``) serialised by writing the stamp and the pose into a
+    template that rclpy's own serializer made, and published as bytes: rclpy's conversion of a
+    message object cost two thirds of the UDP path's publish (measured in
+    ``bench/mocap_udp.py``). The field offsets are found in the template from sentinel values,
+    not assumed, and the bytes are rclpy's byte for byte (``tests/test_bridge_node.py``)."""
+
+    _SEC, _NSEC = 0x11223344, 0x55667788
+    #: Sentinels of position x, y, z and orientation x, y, z, w, in CDR's field order.
+    _POSE = (1.25, 2.5, 3.75, 4.125, 5.0625, 6.03125, 7.015625)
+
+    def __init__(self, frame_id: str = m.WORLD) -> None:
+        template = PoseStamped()
+        template.header.frame_id = frame_id
+        template.header.stamp.sec, template.header.stamp.nanosec = self._SEC, self._NSEC
+        p, q = template.pose.position, template.pose.orientation
+        p.x, p.y, p.z, q.x, q.y, q.z, q.w = self._POSE
+        data = serialize_message(template)
+        order = '<' if data[1] == 1 else '>'  # the CDR encapsulation: 1 little-endian
+        stamp_at = data.find(struct.pack(f'{order}iI', self._SEC, self._NSEC))
+        pose_at = data.find(struct.pack(f'{order}7d', *self._POSE))
+        if min(stamp_at, pose_at - stamp_at - 8) < 0 or pose_at + 56 != len(data):
+            raise RuntimeError('PoseStamped is not serialised as expected')
+        # The whole message as one struct: what precedes the stamp, the stamp, the frame id
+        # (between stamp and pose, constant), the pose.
+        self._struct = struct.Struct(f'{order}{stamp_at}siI{pose_at - stamp_at - 8}s7d')
+        self._head, self._frame = data[:stamp_at], data[stamp_at + 8:pose_at]
+
+    def encode(self, stamp_ns: int, xyz: tuple, wxyz: tuple) -> bytes:
+        """The serialised PoseStamped of a stamp in integer ns, position and (w, x, y, z)."""
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        return self._struct.pack(self._head, sec, nanosec, self._frame, *xyz, wxyz[1],
+                                 wxyz[2], wxyz[3], wxyz[0])
+
+
 @dataclass
 class Track:
     """One body: its conditioner, its publisher, and what its diagnostics last reported."""
@@ -117,20 +155,11 @@ class Track:
     conditioner: PoseConditioner
     pub: Publisher
     reported: Counters = field(default_factory=Counters)
-    #: (stale episode, monotonic time) of the last stale warning.
-    warned: tuple[int, float] = (-1, 0.0)
-    #: The message each accepted pose is written into and published from (publishing
-    #: serialises it at once; building a fresh one per pose cost a third of the UDP path).
-    msg: PoseStamped = field(default_factory=lambda: m.pose_msg(0.0, (0.0, 0.0, 0.0),
-                                                                (1.0, 0.0, 0.0, 0.0), m.WORLD))
+    wire: PoseWire = field(default_factory=PoseWire)
 
     def publish(self, stamp_ns: int, pose: Pose) -> None:
         """``pose`` with the capture stamp ``stamp_ns``, bit for bit."""
-        header, p, q = self.msg.header.stamp, self.msg.pose.position, self.msg.pose.orientation
-        header.sec, header.nanosec = divmod(stamp_ns, 1_000_000_000)
-        p.x, p.y, p.z = pose.position.tolist()
-        q.w, q.x, q.y, q.z = pose.quaternion.tolist()
-        self.pub.publish(self.msg)
+        self.pub.publish(self.wire.encode(stamp_ns, pose.xyz, pose.wxyz))
 
 
 class BridgeNode(Node):
@@ -145,6 +174,8 @@ class BridgeNode(Node):
             self.track(body)
         #: When the node's clock was first seen running (the grace before the first pose).
         self._since: float | None = None
+        #: When each throttled warning was last logged (monotonic s), by key.
+        self._warned: dict[str, float] = {}
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         self.mavlink = MavlinkOutput.create(self, self.cfg.mavlink)
         #: The udp or replay input; None for the topic.
@@ -205,21 +236,28 @@ class BridgeNode(Node):
             stamp_ns = received_ns - round(c.config.latency_s * 1e9)
         pose = c.condition(stamp_ns * 1e-9, position, quaternion, received=received_ns * 1e-9)
         if pose is None:
-            rejected = {k: v for k, v in c.counters.as_dict().items()
-                        if v and k in REJECTIONS}
-            self.get_logger().warning(f'rejected a pose of {body}: {c.last_rejection} '
-                                      f'({c.counters.rejected()} rejected so far: {rejected})',
-                                      throttle_duration_sec=THROTTLE_S)
+            self.warn(f'rejected {body}', lambda: (
+                f'rejected a pose of {body}: {c.last_rejection} ({c.counters.rejected()} '
+                f'rejected so far: {rejection_counts(c.counters)})'))
             return False
         track.publish(stamp_ns, pose)
         if self.mavlink is not None and body == self.cfg.body:
             self.mavlink.forward(pose)
         return True
 
+    def warn(self, key: str, message: Callable[[], str]) -> None:
+        """Log ``message()`` at most once per THROTTLE_S for ``key``: throttled here, because
+        rclpy's throttle inspects the caller's stack on every call, which a flood of bad
+        datagrams would pay for each one."""
+        now = time.monotonic()
+        if now - self._warned.get(key, -THROTTLE_S) >= THROTTLE_S:
+            self._warned[key] = now
+            self.get_logger().warning(message())
+
     def reset_tracks(self, why: str) -> None:
         """Forget every body's track (its stamps no longer order the next ones): each starts
         again on its next plausible pose."""
-        self.get_logger().warning(f'{why}: tracks of {", ".join(self.tracks)} reset')
+        self.warn('reset', lambda: f'{why}: tracks of {", ".join(self.tracks)} reset')
         for track in self.tracks.values():
             track.conditioner.reset()
 
@@ -236,14 +274,10 @@ class BridgeNode(Node):
         for track in self.tracks.values():
             c = track.conditioner
             if c.stale(now) and (waited or c.last is not None):
-                self._warn_stale(track, now)
-
-    def _warn_stale(self, track: Track, now: float) -> None:
-        """The stale warning: at once when an episode starts, then once per THROTTLE_S."""
-        episode, wall = track.conditioner.counters.stale_events, time.monotonic()
-        if episode != track.warned[0] or wall - track.warned[1] >= THROTTLE_S:
-            track.warned = (episode, wall)
-            self.get_logger().warning(stale_warning(track.body, track.conditioner.age(now)))
+                # At most once per THROTTLE_S, even when episodes come faster (a backlog
+                # older than stale_timeout_s flickers): each is counted in stale_events.
+                self.warn(f'stale {track.body}', lambda t=track: stale_warning(
+                    t.body, t.conditioner.age(now)))
 
     def _publish_diagnostics(self) -> None:
         array = DiagnosticArray()
@@ -315,6 +349,11 @@ class BridgeNode(Node):
         self.reset_tracks(f'time jumped back {jump.delta.nanoseconds * -1e-9:g} s')
         if self.mavlink is not None:
             self.mavlink.link.reset_pose_stream()
+
+
+def rejection_counts(counters: Counters) -> dict[str, int]:
+    """The rejections so far, by reason (those that happened)."""
+    return {k: getattr(counters, k) for k in REJECTIONS if getattr(counters, k)}
 
 
 def _make_node() -> BridgeNode | None:

@@ -26,6 +26,7 @@ from typing import Any
 from rclpy.clock import Clock, ClockType
 
 from quad_core.config import ConfigError
+from quad_core.vicon_stream import ViconObject, pose_floats
 from quad_mocap_bridge import sources
 from quad_mocap_bridge.capture import MAX_DATAGRAM, CaptureWriter
 from quad_mocap_bridge.replay import schedule
@@ -51,7 +52,7 @@ _ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size)
 def kernel_stamp_ns(ancillary: list[tuple[int, int, bytes]]) -> int | None:
     """The receive time (Unix ns) in a datagram's ancillary data, if the kernel gave one."""
     for level, kind, data in ancillary:
-        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
+        if kind == SO_TIMESTAMPNS and level == socket.SOL_SOCKET and len(data) >= 16:
             sec, nsec = _TIMESPEC.unpack_from(data)
             return sec * 1_000_000_000 + nsec
     return None
@@ -70,6 +71,7 @@ class UdpInput:
         self.receiver = ViconReceiver(cfg, {node.cfg.body},
                                       round(node.cfg.max_future_s * 1e9),
                                       node.cfg.reacquire_poses)
+        pose_floats(ViconObject('warm_up', (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))  # numba, now
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
         self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
@@ -120,20 +122,19 @@ class UdpInput:
         # Kernel stamps are on the system clock; simulation time is shifted to it.
         shift = clock.now().nanoseconds - time.time_ns() if clock.ros_time_is_active else 0
         latency_ns = round(self.node.cfg.latency_s * 1e9)
+        recvmsg, handle = self.sock.recvmsg, self.handle
         for _ in range(DRAIN_BATCH):
             try:
-                datagram, ancillary, _, (host, _) = self.sock.recvmsg(MAX_DATAGRAM, _ANCILLARY)
+                datagram, ancillary, _, source = recvmsg(MAX_DATAGRAM, _ANCILLARY)
             except (BlockingIOError, InterruptedError):
                 self._idle.set()
                 return
             except OSError as exc:
-                self.node.get_logger().error(f'udp: receive failed: {exc}',
-                                             throttle_duration_sec=1.0)
+                self.node.warn('udp receive', lambda e=exc: f'udp: receive failed: {e}')
                 self._idle.set()
                 return
-            arrived = kernel_stamp_ns(ancillary)
-            arrived = time.time_ns() if arrived is None else arrived
-            self.handle(datagram, host, max(arrived + shift, 0), latency_ns)
+            arrived = kernel_stamp_ns(ancillary) or time.time_ns()
+            handle(datagram, source[0], max(arrived + shift, 0), latency_ns)
         self._wake()
 
     def handle(self, datagram: bytes, host: str, received_ns: int, latency_ns: int = 0) -> None:
@@ -145,17 +146,18 @@ class UdpInput:
             self._warn(host, got.refusal)
         if got.reanchored:
             self.node.reset_tracks(f'the frame numbering restarted at {got.frame_number}')
-        for pose in got.poses:
-            self.node.on_sample(pose.body, got.stamp_ns, pose.position, pose.quaternion,
-                                received_ns)
+        on_sample, stamp = self.node.on_sample, got.stamp_ns
+        for body, position, quaternion in got.poses:
+            on_sample(body, stamp, position, quaternion, received_ns)
         for body in got.occluded:
             self.node.on_occluded(body)
 
     def _warn(self, host: str, refusal: str) -> None:
-        counts = {k: v for k, v in self.as_dict().items()
-                  if v and k not in ('packets', 'objects', 'bodies', 'dropped_frames')}
-        self.node.get_logger().warning(f'udp: dropped from {host}: {refusal} ({counts} so far)',
-                                       throttle_duration_sec=1.0)
+        def message() -> str:
+            counts = {k: v for k, v in self.as_dict().items()
+                      if v and k not in ('packets', 'objects', 'bodies', 'dropped_frames')}
+            return f'udp: dropped from {host}: {refusal} ({counts} so far)'
+        self.node.warn('udp', message)
 
     def close(self) -> None:
         self._stop.set()
