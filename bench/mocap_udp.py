@@ -2,22 +2,25 @@
 
 Measures, in one run:
 
-a. UDP parse-to-publish. One sender (this process) and one subscriber (this process, on
-   ``/vrpn_mocap/quad/pose``) with, in between and in turn, two relays in their own processes:
-   the bridge (``bridge_node``, ``source: udp``: parse, convert, condition, publish) and, as the
-   baseline, a bare rclpy relay that publishes one prebuilt PoseStamped per datagram without
-   reading it. Latency: datagrams at ``--rate`` Hz, send to receive on the monotonic clock,
-   p50 and p99, and the bridge's added p99 over the bare relay's. Throughput: fresh datagrams
-   offered at ``--offer`` per second, more than either can take; the packets each relay
-   handled per second while saturated, from its own counts (the bridge's /diagnostics, the
-   relay's stdout) against its own clock.
+a. UDP parse-to-publish. One sender (this process) and one subscriber (this process) with, in
+   between, two relays in their own processes, both up for the whole run: the bridge
+   (``bridge_node``, ``source: udp``: parse, convert, condition, publish on
+   ``/vrpn_mocap/quad/pose``) and, as the baseline, a bare rclpy relay that publishes one
+   prebuilt PoseStamped per datagram without reading it (on ``/bench/bare/pose``). Rounds
+   alternate between them, so both meet the same machine. Latency: datagrams at ``--rate``
+   Hz, send to receive on the monotonic clock, p50 and p99. Throughput: fresh datagrams offered
+   at ``--offer`` per second, more than either can take; the packets each relay handled per
+   second while saturated, from its own counts (the bridge's /diagnostics, the relay's
+   stdout), and per CPU second of the relay's process (all its threads, from /proc), which
+   the machine's other work does not move. Each round gives the bridge's ratio to the relay
+   of that round; the median over rounds is the figure.
 b. File replay as fast as possible: a Nexus Segments file of ``--frames`` frames read
    (``sources.read``) and replayed by the bridge node in this process (``rate_factor`` 0),
    poses per second, against a bare loop publishing prebuilt PoseStamped messages.
 
 Only ratios within one run are comparable: the host may be busy (its load average is printed).
 
-    ./quad bench mocap_udp [--rate 200] [--seconds 5] [--frames 20000]
+    ./quad bench mocap_udp [--rate 200] [--seconds 3] [--blast 2] [--rounds 3] [--frames 20000]
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -45,10 +49,12 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 from quad_core import messages as m
 from quad_core.vicon_stream import ViconObject, encode
+from quad_mocap_bridge.conditioning import REJECTIONS
 from quad_tools.fly import node_env
 
 TOPIC = '/vrpn_mocap/quad/pose'
-BARE_RELAY = r'''
+BARE_TOPIC = '/bench/bare/pose'
+BARE_RELAY = r"""
 import socket, sys, time
 import rclpy
 from rclpy.qos import qos_profile_sensor_data
@@ -72,18 +78,19 @@ while True:
     if now - mark >= 0.25:
         print(f'count {count} {now}', flush=True)
         mark = now
-'''
+"""
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--rate', type=float, default=200.0, help='latency: datagrams per s')
-    parser.add_argument('--seconds', type=float, default=5.0, help='latency: seconds sent')
-    parser.add_argument('--blast', type=float, default=3.0,
+    parser.add_argument('--seconds', type=float, default=3.0, help='latency: seconds sent')
+    parser.add_argument('--blast', type=float, default=2.0,
                         help='throughput: seconds of datagrams offered at --offer per second')
     parser.add_argument('--offer', type=float, default=20000.0,
                         help='throughput: datagrams offered per second (above what either '
                              'relay can take)')
+    parser.add_argument('--rounds', type=int, default=3, help='alternating rounds per relay')
     parser.add_argument('--frames', type=int, default=20000, help='replay: frames in the file')
     return parser
 
@@ -95,16 +102,21 @@ def free_port() -> int:
 
 
 class Probe:
-    """The subscriber: receive time of each pose by frame index, and the bridge's counts."""
+    """The subscriber: receive time of each pose by frame index and topic, and the bridge's
+    packet counts."""
 
     def __init__(self, domain: int) -> None:
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain)
         self.node = rclpy.create_node('mocap_bench_probe', context=self.context)
-        self.received: dict[int, int] = {}
-        self.udp_counts: list[tuple[int, int]] = []  # (bridge clock ns, packets)
-        self.node.create_subscription(PoseStamped, TOPIC, self._on_pose,
-                                      qos_profile_sensor_data)
+        self.received: dict[str, dict[int, int]] = {TOPIC: {}, BARE_TOPIC: {}}
+        self.udp_counts: list[tuple[float, int]] = []  # (bridge clock s, packets)
+        #: The bridge's last diagnostics, by status (body or 'udp').
+        self.status: dict[str, dict[str, str]] = {}
+        for topic in self.received:
+            self.node.create_subscription(PoseStamped, topic,
+                                          lambda msg, t=topic: self._on_pose(t, msg),
+                                          qos_profile_sensor_data)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag,
                                       QoSProfile(depth=100,
                                                  reliability=ReliabilityPolicy.RELIABLE))
@@ -113,17 +125,16 @@ class Probe:
         self._thread = threading.Thread(target=self.executor.spin, daemon=True)
         self._thread.start()
 
-    def _on_pose(self, msg: PoseStamped) -> None:
-        self.received[round(msg.pose.position.x * 1e3)] = time.monotonic_ns()
+    def _on_pose(self, topic: str, msg: PoseStamped) -> None:
+        self.received[topic][round(msg.pose.position.x * 1e3)] = time.monotonic_ns()
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            self.status[status.name.split(': ')[-1]] = values
             if status.name.endswith(': udp'):
-                values = {kv.key: kv.value for kv in status.values}
-                self.udp_counts.append((m.stamp_ns(msg.header.stamp), int(values['packets'])))
-
-    def publishers(self) -> int:
-        return self.node.count_publishers(TOPIC)
+                self.udp_counts.append((m.stamp_ns(msg.header.stamp) * 1e-9,
+                                        int(values['packets'])))
 
     def close(self) -> None:
         self.executor.shutdown()
@@ -166,12 +177,6 @@ def blast(port: int, first: int, seconds: float, rate: float) -> int:
     return k
 
 
-def latency(probe: Probe, sent: dict[int, int]) -> tuple[np.ndarray, int]:
-    """(latencies in ms of the poses received, how many were lost)."""
-    got = [probe.received[i] - t for i, t in sent.items() if i in probe.received]
-    return np.array(got) * 1e-6, len(sent) - len(got)
-
-
 def sustained(counts: list[tuple[float, int]]) -> float:
     """Packets per second while saturated: the steepest half of the count samples."""
     if len(counts) < 3:
@@ -182,6 +187,12 @@ def sustained(counts: list[tuple[float, int]]) -> float:
     return float(np.median(np.sort(rates)[len(rates) // 2:]))
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system time of a process, all its threads."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
 def wait_for(done, timeout: float) -> bool:
     end = time.monotonic() + timeout
     while not done() and time.monotonic() < end:
@@ -189,37 +200,47 @@ def wait_for(done, timeout: float) -> bool:
     return done()
 
 
-def run_relay(name: str, cmd: list[str], env: dict, probe: Probe, port: int,
-              args: argparse.Namespace, first: int) -> dict:
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
-    counts: list[tuple[float, int]] = []
-    reader = threading.Thread(target=_read_counts, args=(proc, counts), daemon=True)
-    reader.start()
-    try:
-        if not wait_for(lambda: probe.publishers() > 0, 20.0):
-            raise RuntimeError(f'{name}: no publisher on {TOPIC}')
-        time.sleep(1.0)  # discovery settles on both sides
-        send_paced(port, first, 20, args.rate)  # warm up (numba kernels load from the cache)
+@dataclass
+class Relay:
+    """One relay process, the topic it publishes and how it reports its packet counts."""
+
+    name: str
+    topic: str
+    port: int
+    proc: subprocess.Popen
+    #: (clock s, packets handled) samples, on the clock that ``now`` reads.
+    counts: list[tuple[float, int]]
+    now: object
+    first: int
+    latency: list[np.ndarray] = field(default_factory=list)
+    lost: int = 0
+    sent: int = 0
+    rates: list[float] = field(default_factory=list)
+    per_cpu: list[float] = field(default_factory=list)
+
+    def handled(self) -> int:
+        return self.counts[-1][1] if self.counts else 0
+
+    def round(self, probe: Probe, args: argparse.Namespace) -> None:
+        """Latency at --rate, then a blast: this round's figures appended."""
+        received = probe.received[self.topic]
+        received.clear()
+        sent = send_paced(self.port, self.first, round(args.rate * args.seconds), args.rate)
+        self.first += len(sent)
         time.sleep(0.5)
-        probe.received.clear()
-        sent = send_paced(port, first + 20, round(args.rate * args.seconds), args.rate)
-        time.sleep(0.5)
-        lat, lost = latency(probe, sent)
-        probe.udp_counts.clear()
-        offered = blast(port, first + 20 + len(sent), args.blast, args.offer)
-        time.sleep(1.0)
-    finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    if name == 'bridge':
-        counts = [(ns * 1e-9, n) for ns, n in probe.udp_counts]
-    return {'latency': lat, 'lost': lost, 'sent': len(sent), 'offered': offered / args.blast,
-            'sustained': sustained(counts)}
+        got = [received[i] - t for i, t in sent.items() if i in received]
+        self.latency.append(np.array(got) * 1e-6)
+        self.lost, self.sent = self.lost + len(sent) - len(got), self.sent + len(sent)
+        mark, cpu, before = self.now(), cpu_seconds(self.proc.pid), self.handled()
+        offered = blast(self.port, self.first, args.blast, args.offer)
+        self.first += offered
+        # Drained: the counts stop growing (or every datagram is counted).
+        last = -1
+        while self.handled() != last and self.handled() - before < offered:
+            last = self.handled()
+            time.sleep(0.6)
+        self.per_cpu.append((self.handled() - before) / (cpu_seconds(self.proc.pid) - cpu))
+        self.rates.append(sustained([c for c in self.counts if c[0] >= mark]))
 
 
 def _read_counts(proc: subprocess.Popen, counts: list) -> None:
@@ -229,36 +250,77 @@ def _read_counts(proc: subprocess.Popen, counts: list) -> None:
             counts.append((float(t), int(n)))
 
 
+def start_relays(env: dict, probe: Probe) -> list[Relay]:
+    bare_port, bridge_port = free_port(), free_port()
+    bare = subprocess.Popen([sys.executable, '-c', BARE_RELAY, str(bare_port), BARE_TOPIC],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    bare_counts: list[tuple[float, int]] = []
+    threading.Thread(target=_read_counts, args=(bare, bare_counts), daemon=True).start()
+    bridge = subprocess.Popen(
+        [sys.executable, '-m', 'quad_mocap_bridge.bridge_node', '--ros-args',
+         '-p', 'source:=udp', '-p', 'udp.address:=127.0.0.1', '-p', 'udp.allow:=[127.0.0.1]',
+         '-p', f'udp.port:={bridge_port}', '-p', 'udp.stamp:=frame',
+         '-p', 'udp.frame_period_s:=0.001', '-p', 'max_speed_m_s:=1000.0',
+         '-p', 'max_position_m:=1e7',  # x is the frame index in mm
+         '-p', 'diagnostics_period_s:=0.25'],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return [Relay('bare rclpy relay', BARE_TOPIC, bare_port, bare, bare_counts, time.monotonic,
+                  0),
+            Relay('bridge', TOPIC, bridge_port, bridge, probe.udp_counts, time.time,
+                  10_000_000)]
+
+
 def udp_part(args: argparse.Namespace) -> None:
     env = node_env()
     domain = int(env['ROS_DOMAIN_ID'])
     os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     probe = Probe(domain)
-    results = {}
+    relays = start_relays(env, probe)
     try:
-        port = free_port()
-        bare = [sys.executable, '-c', BARE_RELAY, str(port), TOPIC]
-        results['bare rclpy relay'] = run_relay('bare', bare, env, probe, port, args, 0)
-        port = free_port()
-        bridge = [sys.executable, '-m', 'quad_mocap_bridge.bridge_node', '--ros-args',
-                  '-p', 'source:=udp', '-p', f'udp.port:={port}', '-p', 'udp.stamp:=frame',
-                  '-p', 'udp.frame_period_s:=0.001', '-p', 'max_speed_m_s:=1000.0',
-                  '-p', 'diagnostics_period_s:=0.25']
-        results['bridge'] = run_relay('bridge', bridge, env, probe, port, args, 10_000_000)
+        for relay in relays:
+            if not wait_for(lambda r=relay: probe.node.count_publishers(r.topic) > 0, 60.0):
+                raise RuntimeError(f'{relay.name}: no publisher on {relay.topic}')
+        time.sleep(1.0)  # discovery settles on both sides
+        for relay in relays:  # warm up (numba kernels load from the cache)
+            send_paced(relay.port, relay.first, 20, args.rate)
+            relay.first += 20
+        time.sleep(0.5)
+        for _ in range(args.rounds):
+            for relay in relays:
+                relay.round(probe, args)
     finally:
+        for relay in relays:
+            relay.proc.send_signal(signal.SIGINT)
+            try:
+                relay.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                relay.proc.kill()
+                relay.proc.wait()
         probe.close()
-    print(f'a. UDP parse-to-publish: {args.rate:g} Hz for {args.seconds:g} s, one body per '
-          f'datagram; then {args.blast:g} s offered at {args.offer:g}/s')
-    for name, r in results.items():
-        lat = r['latency']
-        print(f'   {name:18s} latency p50 {np.percentile(lat, 50):6.3f} ms  p99 '
-              f'{np.percentile(lat, 99):6.3f} ms  ({r["lost"]} of {r["sent"]} lost)   '
-              f'sustained {r["sustained"]:8.0f} packets/s (offered {r["offered"]:.0f}/s)')
-    bare_r, bridge_r = results['bare rclpy relay'], results['bridge']
-    added = [np.percentile(bridge_r['latency'], q) - np.percentile(bare_r['latency'], q)
-             for q in (50, 99)]
+    print(f'a. UDP parse-to-publish: {args.rounds} alternating rounds of {args.rate:g} Hz for '
+          f'{args.seconds:g} s, one body per datagram, then {args.blast:g} s offered at '
+          f'{args.offer:g}/s')
+    for r in relays:
+        lat = np.concatenate(r.latency)
+        print(f'   {r.name:18s} latency p50 {np.percentile(lat, 50):6.3f} ms  p99 '
+              f'{np.percentile(lat, 99):6.3f} ms  ({r.lost} of {r.sent} lost)   sustained '
+              + ' '.join(f'{x:6.0f}' for x in r.rates) + ' packets/s; '
+              + ' '.join(f'{x:6.0f}' for x in r.per_cpu) + ' per CPU s')
+    bare, bridge = relays
+    wall = [b / a for a, b in zip(bare.rates, bridge.rates)]
+    cpu = [b / a for a, b in zip(bare.per_cpu, bridge.per_cpu)]
+    added = [np.percentile(np.concatenate(bridge.latency), q)
+             - np.percentile(np.concatenate(bare.latency), q) for q in (50, 99)]
+    refused = {k: v for k, v in {**probe.status.get('quad', {}),
+                                 **probe.status.get('udp', {})}.items()
+               if k in ('received', 'published', *REJECTIONS, 'reacquired', 'frame_jumps',
+                        'reanchors', 'restarts', 'bad_packets', 'rearms') and v != '0'}
+    print(f'   the bridge\'s counts: {refused}')
     print(f'   bridge adds {added[0]:.3f} ms at p50, {added[1]:.3f} ms at p99; sustains '
-          f'{bridge_r["sustained"] / bare_r["sustained"]:.2f}x the bare relay\'s packets/s')
+          f'{np.median(wall):.2f}x the bare relay\'s packets/s (rounds: '
+          f'{", ".join(f"{x:.2f}" for x in wall)}), {np.median(cpu):.2f}x per CPU second '
+          f'({", ".join(f"{x:.2f}" for x in cpu)})')
 
 
 def write_nexus(path: Path, frames: int) -> None:
