@@ -247,3 +247,49 @@ def test_receive_times_less_latency(tmp_path):
         out.write(2_000_000_000, encode(1, [QUAD]))
     first = next(schedule(sources.read(tmp_path / 'c.vcap'), 1.0, False, 0, latency_s=0.004))
     assert first.stamp_ns == 1_996_000_000
+
+
+hostile_poses = st.builds(
+    lambda f, dx, name: encode(f, [moved(ViconObject(name, QUAD.translation_mm,
+                                                     QUAD.rotation_rad), dx)]),
+    frame_numbers, st.one_of(st.floats(-1e4, 1e4), st.sampled_from([0.0, 1e9, -1e12])),
+    st.sampled_from(['quad', 'box']))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 3), st.lists(st.one_of(bad_datagrams, hostile_poses),
+                                                      max_size=6)),
+                min_size=1, max_size=8), st.sampled_from(['frame', 'receive']))
+def test_through_receiver_and_conditioner_back_within_twice_consensus(bursts, stamp):
+    """The whole UDP path, frame numbering then conditioner (reset when the numbering
+    re-anchors, as the node does): whatever came between, a genuine pose is published again by
+    the 5th genuine datagram (2 × reacquire_poses − 1), and keeps being."""
+    from quad_mocap_bridge.conditioning import ConditionerConfig, PoseConditioner
+
+    rx = ViconReceiver(UdpConfig(stamp=stamp, frame_period_s=0.002), {'quad', 'box'},
+                       slack_ns=50 * MS, consensus=3)
+    track = PoseConditioner(ConditionerConfig(reacquire_poses=3))
+
+    def feed(data: bytes, at: int) -> bool:
+        got = rx.receive(data, 'a', at)
+        if got.reanchored:
+            track.reset()
+        published = False
+        for body, position, quaternion in got.poses:
+            if body == 'quad':
+                stamp_s = (at if got.stamp_ns is None else got.stamp_ns) * 1e-9
+                published |= track.condition(stamp_s, position, quaternion, at * 1e-9) is not None
+        return published
+
+    k = 0
+    for genuine_before, burst in bursts + [(0, [])]:
+        for _ in range(genuine_before):
+            feed(*genuine_frame(k))
+            k += 1
+        for data in burst:
+            feed(data, genuine_frame(k)[1])
+        published = []
+        for _ in range(5):
+            published.append(feed(*genuine_frame(k)))
+            k += 1
+        assert published[-1] and all(published[published.index(True):]), published
