@@ -440,3 +440,45 @@ def test_an_open_bind_needs_an_allow_list_or_allow_any(env, address, allow, star
         assert 'No pose received' in line and code == 0, line + err
     finally:
         kill(bridge)
+
+
+def test_on_simulation_time_a_lagging_clock_refuses_no_genuine_frame(env, probe, body):
+    """A real-time simulated flight: the bridge learns simulation time from /clock, which lags
+    the simulator's frames (here by 0.1 to 0.2 s). Judged on the wall clock, no genuine frame is
+    refused; a frame an hour ahead still is, and the stream goes on."""
+    from rosgraph_msgs.msg import Clock
+
+    port, frames = free_port(), 200
+    bridge = start_bridge(env, *params(body=body, source='udp', use_sim_time='true',
+                                       diagnostics_period_s=0.1, **{
+                                           'udp.address': '127.0.0.1', 'udp.port': port,
+                                           'udp.allow': "['127.0.0.1']", 'udp.stamp': 'frame',
+                                           'udp.frame_period_s': 0.002}))
+    clock = probe.node.create_publisher(Clock, '/clock', 10)
+    out = sender()
+    q = (1.0, 0.0, 0.0, 0.0)
+    try:
+        wait_for_bridge(probe, body)
+        probe.spin_until(lambda: clock.get_subscription_count() > 0, START_S)
+        clock.publish(Clock(clock=m.to_time(9.8)))
+        probe.spin_until(lambda: False, 0.5)
+        for k in range(frames):  # 100 Hz poses, every 5th frame of 2 ms
+            t = 10.0 + 0.01 * k
+            if k % 10 == 0:
+                clock.publish(Clock(clock=m.to_time(t - 0.1)))
+            out.sendto(encode(5000 + 5 * k, [object_of(body, helix(t), q)]), ('127.0.0.1', port))
+            if k == 100:
+                out.sendto(encode(5000 + 5 * k + 1_800_000, [object_of(body, helix(t), q)]),
+                           ('127.0.0.1', port))
+            probe.spin_until(lambda: False, 0.01)
+        done = lambda: last_status(probe, body).get('received') == str(frames)  # noqa: E731
+        assert probe.spin_until(done, START_S), last_status(probe, body)
+        code, err = stop(bridge)
+    finally:
+        out.close()
+        kill(bridge)
+    assert code == 0, err
+    assert counts_of(last_status(probe, body), 'received', 'published', 'future') == {
+        'received': frames, 'published': frames, 'future': 0}
+    assert counts_of(last_status(probe, 'udp'), 'frame_jumps', 'reanchors') == {
+        'frame_jumps': 1, 'reanchors': 0}

@@ -224,17 +224,22 @@ class BridgeNode(Node):
 
     def _on_pose(self, msg: PoseStamped) -> None:
         _, position, quaternion = m.from_pose(msg)
+        clock = self.get_clock()
         self.on_sample(self.cfg.body, m.stamp_ns(msg.header.stamp), position, quaternion,
-                       self.get_clock().now().nanoseconds)
+                       clock.now().nanoseconds,
+                       time.time_ns() if clock.ros_time_is_active else None)
 
     def on_sample(self, body: str, stamp_ns: int | None, position, quaternion,
-                  received_ns: int) -> bool:
-        """Condition one pose and publish it if accepted; no stamp: receive time − latency."""
+                  received_ns: int, arrived_ns: int | None = None) -> bool:
+        """Condition one pose and publish it if accepted; no stamp: receive time − latency.
+        ``arrived_ns``: the arrival on the wall clock, where the node runs on simulation time
+        (the conditioner then judges stamps against it, not against the lagging /clock)."""
         track = self.tracks.get(body) or self.track(body)
         c = track.conditioner
         if stamp_ns is None:
             stamp_ns = received_ns - round(c.config.latency_s * 1e9)
-        pose = c.condition(stamp_ns * 1e-9, position, quaternion, received=received_ns * 1e-9)
+        pose = c.condition(stamp_ns * 1e-9, position, quaternion, received_ns * 1e-9,
+                           None if arrived_ns is None else arrived_ns * 1e-9)
         if pose is None:
             self.warn(f'rejected {body}', lambda: (
                 f'rejected a pose of {body}: {c.last_rejection} ({c.counters.rejected()} '

@@ -3,13 +3,16 @@
 Pure (no ROS), so every input source shares it: PoseStamped, VICON UDP, file replay and
 MAVLink. A source hands each sample to :meth:`PoseConditioner.condition` with its capture
 stamp (or ``None`` when it has none: then ``received − latency_s`` is used) and the time it was
-received, on the clock that :meth:`PoseConditioner.stale` is later asked with.
+received, on the clock that :meth:`PoseConditioner.stale` is later asked with. Where that clock
+is simulation time, which a node learns from /clock messages and so lags the simulator, the
+source also gives the arrival on the wall clock (``arrived``).
 
 Checks, in order, each rejection counted by its reason: non-finite values; a quaternion whose
 norm is off 1 by more than :data:`QUATERNION_TOLERANCE` (closer ones are renormalised); a
 coordinate beyond ``max_position_m``; a stamp more than ``max_future_s`` after the receive
-time; a stamp not after the last accepted one; a jump from the last accepted pose faster than
-``max_speed_m_s``.
+time (with ``arrived``: more than ``max_future_s`` further ahead of the last accepted stamp than
+the wall-clock time between their arrivals); a stamp not after the last accepted one; a jump
+from the last accepted pose faster than ``max_speed_m_s``.
 
 A track never locks out. The first plausible pose starts it at once (the simulator's lockstep
 waits on it). A pose refused only for its order or its speed is kept as a candidate: when
@@ -48,8 +51,9 @@ class ConditionerConfig:
     stale_timeout_s: float = spec(0.1, low=0.001, high=60.0, unit='s')
     #: Subtracted from the receive time for sources with no capture stamp.
     latency_s: float = spec(0.0, low=0.0, high=1.0, unit='s')
-    #: A stamp later than the receive time by more than this is refused (``future``). With
-    #: ``use_sim_time`` the receive clock moves in /clock steps: keep this above one.
+    #: A stamp later than the receive time by more than this is refused (``future``); on
+    #: simulation time, one that runs further ahead of the last accepted stamp than the wall
+    #: clock between their arrivals, by more than this.
     max_future_s: float = spec(0.05, low=0.0, high=10.0, unit='s')
     #: A coordinate farther than this from the origin is refused (``out_of_range``).
     max_position_m: float = spec(1000.0, low=0.1, high=1e7, unit='m')
@@ -125,14 +129,15 @@ class PoseConditioner:
     #: Why the last rejected pose was rejected (a counter name), None if none yet.
     last_rejection: str | None = None
     _stale_counted: bool = False
-    #: (stamp, position) of the track: the last accepted pose's.
-    _track: tuple[float, tuple[float, float, float]] | None = None
+    #: (stamp, position, wall-clock arrival or None) of the track: the last accepted pose's.
+    _track: tuple[float, tuple[float, float, float], float | None] | None = None
     #: (stamp, position, how many in a row) of the refused poses that agree.
     _candidate: tuple[float, tuple[float, float, float], int] | None = None
 
-    def condition(self, stamp: float | None, position, quaternion,
-                  received: float) -> Pose | None:
-        """The conditioned pose, or None (counted) when the sample is rejected."""
+    def condition(self, stamp: float | None, position, quaternion, received: float,
+                  arrived: float | None = None) -> Pose | None:
+        """The conditioned pose, or None (counted) when the sample is rejected. ``arrived``:
+        the wall-clock arrival (s) where ``received`` is on simulation time."""
         self.counters.received += 1
         if stamp is None:
             stamp = received - self.config.latency_s
@@ -140,7 +145,7 @@ class PoseConditioner:
         p = (float(position[0]), float(position[1]), float(position[2]))
         q = (float(quaternion[0]), float(quaternion[1]), float(quaternion[2]),
              float(quaternion[3]))
-        reason = self._check(stamp, p, q, received)
+        reason = self._check(stamp, p, q, received, arrived)
         if reason in ('out_of_order', 'outliers') and self._agrees(stamp, p):
             self.counters.reacquired += 1
             reason = None
@@ -154,11 +159,12 @@ class PoseConditioner:
         pose = tuple.__new__(Pose, (stamp, p, (q[0] / norm, q[1] / norm, q[2] / norm,
                                                q[3] / norm)))
         self.last, self.last_received = pose, received
-        self._track, self._candidate = (stamp, p), None
+        self._track, self._candidate = (stamp, p, arrived), None
         self.counters.published += 1
         return pose
 
-    def _check(self, stamp: float, p: tuple, q: tuple, received: float) -> str | None:
+    def _check(self, stamp: float, p: tuple, q: tuple, received: float,
+               arrived: float | None) -> str | None:
         """The name of the failed check's counter, or None when the sample is good."""
         finite = math.isfinite
         if not (finite(stamp) and finite(p[0]) and finite(p[1]) and finite(p[2])
@@ -169,9 +175,13 @@ class PoseConditioner:
             return 'bad_quaternion'
         if max(abs(p[0]), abs(p[1]), abs(p[2])) > self.config.max_position_m:
             return 'out_of_range'
-        if stamp > received + self.config.max_future_s:
-            return 'future'
         track = self._track
+        if arrived is None:
+            if stamp > received + self.config.max_future_s:
+                return 'future'
+        elif track is not None and track[2] is not None and (
+                stamp - track[0] > arrived - track[2] + self.config.max_future_s):
+            return 'future'
         if track is None:
             return None
         if stamp <= track[0]:

@@ -119,8 +119,10 @@ class UdpInput:
         """Read and handle datagrams, a batch per executor turn so timers still run under a
         flood; hand the socket back to the watcher once it is empty."""
         clock = self.node.get_clock()
-        # Kernel stamps are on the system clock; simulation time is shifted to it.
-        shift = clock.now().nanoseconds - time.time_ns() if clock.ros_time_is_active else 0
+        # Kernel stamps are on the system clock; simulation time is shifted to it, and the
+        # wall-clock arrival is kept beside (the frame numbering and the future check use it).
+        sim = clock.ros_time_is_active
+        shift = clock.now().nanoseconds - time.time_ns() if sim else 0
         latency_ns = round(self.node.cfg.latency_s * 1e9)
         recvmsg, handle = self.sock.recvmsg, self.handle
         for _ in range(DRAIN_BATCH):
@@ -134,21 +136,25 @@ class UdpInput:
                 self._idle.set()
                 return
             arrived = kernel_stamp_ns(ancillary) or time.time_ns()
-            handle(datagram, source[0], max(arrived + shift, 0), latency_ns)
+            handle(datagram, source[0], max(arrived + shift, 0), latency_ns,
+                   arrived if sim else None)
         self._wake()
 
-    def handle(self, datagram: bytes, host: str, received_ns: int, latency_ns: int = 0) -> None:
-        """One datagram: captured if asked, parsed, its poses conditioned and published."""
+    def handle(self, datagram: bytes, host: str, received_ns: int, latency_ns: int = 0,
+               arrived_ns: int | None = None) -> None:
+        """One datagram received at ``received_ns`` on the node's clock (and ``arrived_ns`` on
+        the wall clock, where the node runs on simulation time): captured if asked, parsed, its
+        poses conditioned and published."""
         if self.capture is not None and self.receiver.allowed(host):
             self.capture.write(received_ns, datagram)
-        got = self.receiver.receive(datagram, host, received_ns, latency_ns)
+        got = self.receiver.receive(datagram, host, received_ns, latency_ns, arrived_ns)
         if got.refusal is not None:
             self._warn(host, got.refusal)
         if got.reanchored:
             self.node.reset_tracks(f'the frame numbering restarted at {got.frame_number}')
         on_sample, stamp = self.node.on_sample, got.stamp_ns
         for body, position, quaternion in got.poses:
-            on_sample(body, stamp, position, quaternion, received_ns)
+            on_sample(body, stamp, position, quaternion, received_ns, arrived_ns)
         for body in got.occluded:
             self.node.on_occluded(body)
 

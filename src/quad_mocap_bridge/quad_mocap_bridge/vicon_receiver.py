@@ -164,15 +164,17 @@ class ViconReceiver:
         """Whether datagrams from IP ``source`` are taken."""
         return not self.config.allow or source in self.config.allow
 
-    def receive(self, datagram: bytes, source: str, received_ns: int,
-                latency_ns: int = 0) -> Received:
-        """What one datagram from IP ``source``, received at ``received_ns``, brings."""
+    def receive(self, datagram: bytes, source: str, received_ns: int, latency_ns: int = 0,
+                arrived_ns: int | None = None) -> Received:
+        """What one datagram from IP ``source``, received at ``received_ns``, brings. The
+        frame numbering is judged on ``arrived_ns``, the wall clock, where ``received_ns`` is
+        simulation time (which moves in /clock steps, at its own rate)."""
         if not self.allowed(source):
             known = source in self.refused or len(self.refused) < MAX_SOURCES
             self.refused[source if known else 'other'] += 1
             return Received(None, None, [], [], refusal='refused source')
         packet = parse(datagram)
-        verdict = self.stream.count(packet, received_ns)
+        verdict = self.stream.count(packet, received_ns if arrived_ns is None else arrived_ns)
         if verdict not in USED:
             why = f'bad datagram ({packet.error})' if verdict == 'bad' else \
                 f'frame {packet.frame_number}: {REFUSALS[verdict]}'

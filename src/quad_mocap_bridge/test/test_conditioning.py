@@ -307,3 +307,19 @@ def test_genuine_stream_back_within_reacquire_poses_whatever_the_bad_data(bursts
         np.testing.assert_array_equal(c.last.position, genuine(k - 1)[1])
     assert c.counters.received == c.counters.published + c.counters.rejected()
 
+
+
+def test_on_simulation_time_stamps_are_judged_against_the_wall_clock():
+    """A node on simulation time learns the time from /clock, which lags the simulator (every
+    clock_every steps, late on a busy machine): a genuine stamp 0.3 s ahead of that clock is
+    taken when it runs ahead of the last one no faster than the wall clock between their
+    arrivals; one an hour ahead is not."""
+    c = PoseConditioner(ConditionerConfig(max_future_s=0.05))
+    clock = 10.0  # the node's simulation clock, stuck while /clock lags
+    for k in range(30):  # the simulator at half real time: 10 ms of stamps per 20 ms of wall
+        assert c.condition(10.0 + 0.01 * k, np.array([0.0, 0.0, 1.0]), IDENTITY, clock,
+                           arrived=100.0 + 0.02 * k) is not None
+    assert c.condition(10.3 + 3600.0, np.array([0.0, 0.0, 1.0]), IDENTITY, clock,
+                       arrived=100.6) is None
+    assert c.last_rejection == 'future'
+    assert c.condition(10.3, np.array([0.0, 0.0, 1.0]), IDENTITY, clock, arrived=100.6)

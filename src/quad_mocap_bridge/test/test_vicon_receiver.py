@@ -160,6 +160,20 @@ def test_one_frame_number_far_ahead_does_not_lock_out_the_stream():
     assert (flat['frame_jumps'], flat['dropped_frames'], flat['restarts']) == (1, 0, 0)
 
 
+def test_on_simulation_time_frame_numbers_are_judged_on_the_wall_clock():
+    """Simulation time moves in /clock steps: the node's clock may stand still while frames
+    arrive. The numbering is judged on their wall-clock arrival instead; the stamps stay
+    frame × period."""
+    rx = frame_receiver()
+    sim_clock = 10 * 10**9  # the node's clock: /clock lags, frames run 200 ms ahead of it
+    stamps = [rx.receive(encode(5000 + k, [moved(QUAD, k)]), 'a', sim_clock, 0,
+                         arrived_ns=(77_000 + 2 * k) * MS).stamp_ns for k in range(100)]
+    assert stamps == [(5000 + k) * 2 * MS for k in range(100)]
+    assert rx.as_dict()['frame_jumps'] == 0
+    got = rx.receive(encode(5100 + 2**24, [QUAD]), 'a', sim_clock, 0, arrived_ns=77_200 * MS)
+    assert got.poses == [] and rx.as_dict()['frame_jumps'] == 1
+
+
 def test_a_restart_re_anchors_at_once():
     """Finding 7: a Vicon restart (frame counter back to 0) cost an outage as long as the uptime
     before it: the stamps went back to 0 and the conditioner called them out of order."""
