@@ -19,6 +19,7 @@ import pytest
 import test_bridge_node as tb
 from geometry_msgs.msg import PoseStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rosgraph_msgs.msg import Clock
 from test_bridge_node import START_S, Probe, kill, params, start_bridge, stop, wait_for_bridge
 
 from quad_core import messages as m
@@ -145,25 +146,31 @@ def test_replayed_csv_and_the_same_data_over_udp_publish_the_same_poses(tmp_path
             break
     csv_counts = (last_status(probe, 'quad')['occluded'], last_status(probe, 'lid')['occluded'])
 
+    # Frame stamps are exact where the frames are on the bridge's clock: simulation time, as
+    # the simulator's stream in lockstep; /clock is published here at each frame's time.
     rec, port = sources.read(csv), free_port()
     probe.diagnostics.clear()
     bridge = start_bridge(env, *params(body='quad', source='udp', diagnostics_period_s=0.1,
+                                       use_sim_time='true',
                                        **{'udp.address': '127.0.0.1', 'udp.port': port,
                                           'udp.stamp': 'frame',
                                           'udp.frame_period_s': 0.01,
                                           'udp.repeat_is_occlusion': 'false',
                                           'udp.bodies': ['lid']}))
     udp_quad, udp_lid = listen(probe, 'quad'), listen(probe, 'lid')
+    clock = probe.node.create_publisher(Clock, '/clock', 10)
     out = sender()
     try:
         wait_for_bridge(probe, 'quad')
         assert probe.spin_until(lambda: probe.node.count_publishers('/vrpn_mocap/lid/pose') > 0,
                                 START_S)  # udp.bodies: published from the start
+        assert probe.spin_until(lambda: clock.get_subscription_count() > 0, START_S)
         probe.spin_until(lambda: False, 0.5)
         for frame in rec.frames:
+            clock.publish(Clock(clock=m.to_time(frame.frame_number * 0.01)))
             objects = [object_of(p.body, p.position, p.quaternion) for p in frame.poses]
             out.sendto(encode(frame.frame_number, objects), ('127.0.0.1', port))
-            probe.spin_until(lambda: False, 0.005)
+            probe.spin_until(lambda: False, 0.01)
         assert probe.spin_until(lambda: len(udp_quad) == 19 and len(udp_lid) == 19, 10.0)
         probe.spin_until(lambda: False, 0.3)
         code, err = stop(bridge)
@@ -446,8 +453,6 @@ def test_on_simulation_time_a_lagging_clock_refuses_no_genuine_frame(env, probe,
     """A real-time simulated flight: the bridge learns simulation time from /clock, which lags
     the simulator's frames (here by 0.1 to 0.2 s). Judged on the wall clock, no genuine frame is
     refused; a frame an hour ahead still is, and the stream goes on."""
-    from rosgraph_msgs.msg import Clock
-
     port, frames = free_port(), 200
     bridge = start_bridge(env, *params(body=body, source='udp', use_sim_time='true',
                                        diagnostics_period_s=0.1, **{

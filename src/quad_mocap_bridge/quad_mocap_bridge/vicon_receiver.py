@@ -9,9 +9,10 @@ repeats, restarts and implausible jumps come from the frame numbers against the 
 
 Frame stamps (``stamp: frame``) are ``frame_number × frame_period_s`` where that lies on the
 receive clock (the simulator numbers its frames on the clock it shares with the bridge, so
-lockstep stays bit-exact); otherwise the numbering is anchored on the receive time of its
-first frame and never runs ahead of the arrivals (a live Tracker's own clock). A restart or a
-re-anchored numbering anchors again on the frame that began it.
+lockstep stays bit-exact); otherwise the stamps are on the receive clock, offset by the lower
+envelope of the arrivals over the last second or two (a live Tracker's own clock, drifting): they
+never lead an arrival. A restart or a re-anchored numbering anchors again on the frame that
+began it.
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ from quad_mocap_bridge.sources import body_name
 
 #: Frame stamps within this of the receive clock are taken as they are (``frame × period``).
 ABSOLUTE_WINDOW_NS = 1_000_000_000
+#: The window over which the arrivals' lower envelope anchors frame stamps off the clock.
+ENVELOPE_NS = 1_000_000_000
 #: A named tuple from all its fields in one C call (see :mod:`quad_core.vicon_stream`).
 _new = tuple.__new__
 #: How the log words a refused frame number.
@@ -147,9 +150,10 @@ class ViconReceiver:
     unknown_objects: int = 0
     over_cap_objects: int = 0
     _last: dict[str, ViconObject] = field(default_factory=dict)
-    #: Frame stamps: ``frame × period + _offset_ns`` (0 while the numbering is on the clock).
-    _offset_ns: int = 0
+    #: Frame stamps: ``frame × period``, on the clock (``_absolute``) or plus the lower
+    #: envelope of the arrivals' offsets: (this window's start, its lowest, the last window's).
     _absolute: bool = True
+    _envelope: tuple[int, int, int] = (0, 0, 0)
 
     def __post_init__(self) -> None:
         self.bodies = set(self.bodies) | set(self.config.bodies)
@@ -225,15 +229,21 @@ class ViconReceiver:
         if self.config.stamp != 'frame':
             return None
         on_clock = frame * self._period_ns
+        offset = received_ns - on_clock
         if verdict in ANCHORS:
-            self._absolute = abs(on_clock - received_ns) <= ABSOLUTE_WINDOW_NS
-            self._offset_ns = 0 if self._absolute else received_ns - on_clock
+            self._absolute = abs(offset) <= ABSOLUTE_WINDOW_NS
+            self._envelope = (received_ns, offset, offset)
         if self._absolute:
             return on_clock
-        # A frame cannot arrive before it was taken: a frame clock running ahead of the
-        # receiver's is pulled back to the arrival, so stamps never lead it.
-        self._offset_ns = min(self._offset_ns, received_ns - on_clock)
-        return on_clock + self._offset_ns - latency_ns
+        # The frame clock's offset to the receive clock is the lower envelope of the arrivals
+        # (a frame cannot arrive before it was taken; delays only add), over the last one to
+        # two ENVELOPE_NS, so that it follows either clock drifting: stamps never lead an
+        # arrival, nor fall behind by more than a window's drift.
+        start, low, before = self._envelope
+        if received_ns - start >= ENVELOPE_NS:
+            start, low, before = received_ns, offset, low
+        self._envelope = (start, min(low, offset), before)
+        return on_clock + min(low, offset, before) - latency_ns
 
     def as_dict(self) -> dict[str, int]:
         """Stream counters and the totals of the per-source and per-body ones."""

@@ -143,6 +143,23 @@ def test_a_frame_stamp_off_the_receive_clock_is_anchored_on_it():
     assert got.stamp_ns == t0 + 31 * MS - 3 * MS
 
 
+@pytest.mark.parametrize('drift', [-1e-3, 1e-3])
+def test_frame_stamps_off_the_clock_follow_a_drifting_tracker(drift):
+    """A Tracker's clock 0.1 % slow or fast against the receiver's, 60 s at 100 Hz, arrivals
+    delayed 0 to 2 ms: the stamps never lead an arrival and never lag one by more than the
+    delay plus two seconds' drift (anchored once, they would lag 60 ms, or lead it)."""
+    rx = ViconReceiver(UdpConfig(stamp='frame', frame_period_s=0.01), {'quad'})
+    rng = np.random.default_rng(1)
+    t0, lags, stamps = 1_700_000_000 * 10**9, [], []
+    for k in range(6000):
+        arrived = t0 + round(k * 10 * MS * (1 + drift)) + int(rng.integers(0, 2 * MS))
+        stamps.append(rx.receive(encode(7000 + k, [moved(QUAD, k)]), 'a', arrived).stamp_ns)
+        lags.append(arrived - stamps[-1])
+    assert min(lags) >= 0
+    assert max(lags[200:]) <= 2 * MS + 2 * 10**9 * abs(drift) + MS
+    assert np.all(np.diff(stamps) > 0)
+
+
 def test_one_frame_number_far_ahead_does_not_lock_out_the_stream():
     """Finding 1: in frame-stamp mode one datagram 2^24 frames ahead was accepted, and no
     genuine pose was relayed after it."""
