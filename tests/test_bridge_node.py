@@ -1,7 +1,8 @@
 """The mocap bridge node over real Fast DDS, in separate processes.
 
 A publisher process feeds /quad_sim/mocap/pose (best effort) with good poses and a NaN, a
-non-unit quaternion, an out-of-order and a repeated stamp, and an outlier jump; the bridge runs
+non-unit quaternion, an out-of-order and a repeated stamp, an outlier jump, a pose stamped an
+hour ahead of the bridge's clock and one at 1e300 m; the bridge runs
 as its own process; this process subscribes to its output and /diagnostics, and calls its
 parameter services. Each test has a ROS domain of its own, loopback only.
 """
@@ -24,6 +25,8 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
@@ -31,9 +34,11 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 
 from quad_core import messages as m
+from quad_mocap_bridge.bridge_node import PoseWire
 
 PUBLISHER = r'''
 import json, math, sys, time
@@ -45,7 +50,7 @@ topic, samples = sys.argv[1], json.loads(sys.argv[2])
 rclpy.init()
 node = rclpy.create_node('test_mocap_source')
 pub = node.create_publisher(PoseStamped, topic, qos_profile_sensor_data)
-deadline = time.monotonic() + 10.0
+deadline = time.monotonic() + 60.0
 while pub.get_subscription_count() == 0:
     if time.monotonic() > deadline:
         sys.exit('no subscriber')
@@ -67,6 +72,9 @@ rclpy.shutdown()
 BRIDGE = 'quad_mocap_bridge'
 UNIT = (0.0, 0.7071067811865476, 0.0, 0.7071067811865476)
 _domains = itertools.count()
+#: How long a node may take to come up: a failure bound, not a wait (a cold start of the
+#: bridge imports numba and rclpy, over 7 s on this 2-core machine when it is busy).
+START_S = 60.0
 # rclpy's message parser (lark, via rosidl_parser) imports sre_parse.
 pytestmark = pytest.mark.filterwarnings('ignore:module .sre_:DeprecationWarning')
 
@@ -89,8 +97,11 @@ def stream() -> tuple[list, list]:
              sample(9, 5.0),                           # 490 m/s: outlier
              sample(10, 0.10),
              sample(10, 0.10),                         # repeated stamp
-             sample(11, 0.11)]
-    good = [0, 1, 2, 3, 4, 6, 8, 11, 13]
+             sample(11, 0.11),
+             [int(time.time()) + 3600, 0, [0.12, -0.5, 1.25], list(UNIT)],  # an hour ahead
+             sample(12, 1e300),                        # absurd
+             sample(13, 0.13)]
+    good = [0, 1, 2, 3, 4, 6, 8, 11, 13, 16]
     return sent, good
 
 
@@ -188,7 +199,7 @@ def kill(*procs: subprocess.Popen) -> None:
 
 def wait_for_bridge(probe: Probe, body: str) -> None:
     topic = f'/vrpn_mocap/{body}/pose'
-    assert probe.spin_until(lambda: probe.node.count_publishers(topic) > 0, 10.0), \
+    assert probe.spin_until(lambda: probe.node.count_publishers(topic) > 0, START_S), \
         'the bridge never came up'
 
 
@@ -223,9 +234,9 @@ def test_good_poses_out_unchanged_rejections_counted(tmp_path, env, probe, body)
 
     last = probe.status(body)[-1]
     assert {k: int(last[k]) for k in ('received', 'published', 'non_finite', 'bad_quaternion',
-                                      'out_of_order', 'outliers')} == {
-        'received': 14, 'published': 9, 'non_finite': 1, 'bad_quaternion': 1,
-        'out_of_order': 2, 'outliers': 1}
+                                      'out_of_order', 'outliers', 'future', 'out_of_range')} == {
+        'received': 17, 'published': 10, 'non_finite': 1, 'bad_quaternion': 1,
+        'out_of_order': 2, 'outliers': 1, 'future': 1, 'out_of_range': 1}
     assert int(last['stale_events']) >= 1 and last['level'] == b'\x01'  # WARN: stale
     assert f'No updated pose for {body} for' in last['message']
     rejecting = [s for s in probe.status(body) if 'rejected in the last period' in s['message']]
@@ -262,7 +273,7 @@ def _value(v: float | str) -> ParameterValue:
 
 
 def _call(probe: Probe, client, request, timeout: float = 5.0):
-    assert client.wait_for_service(timeout_sec=10.0), f'no service {client.srv_name}'
+    assert client.wait_for_service(timeout_sec=START_S), f'no service {client.srv_name}'
     future = client.call_async(request)
     assert probe.spin_until(future.done, timeout), f'{client.srv_name} did not answer'
     return future.result()
@@ -350,3 +361,15 @@ def test_sim_time_stale_on_the_ros_clock_and_quiet_without_clock(env, probe, bod
     assert warnings and all(float(t) > clock_started for t, _ in warnings), warnings
     ages = [float(a) for a in re.findall(rf'No updated pose for {body} for (\d+\.\d+) s', err)]
     assert ages and all(0.5 < a <= 2.52 for a in ages), ages  # simulation seconds
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(-2**31 * 10**9, 2**31 * 10**9 - 1),
+       st.tuples(*[st.floats(allow_nan=False)] * 3), st.tuples(*[st.floats(-1, 1)] * 4),
+       st.sampled_from(['world', 'map', '', 'a_much_longer_frame_name']))
+def test_pose_wire_is_rclpy_serialisation_byte_for_byte(stamp_ns, xyz, wxyz, frame):
+    """The bridge publishes poses as bytes it writes into a template (PoseWire): they must be
+    what rclpy serialises for the same message."""
+    msg = m.pose_msg(0.0, xyz, wxyz, frame)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 10**9)
+    assert PoseWire(frame).encode(stamp_ns, xyz, wxyz) == serialize_message(msg)

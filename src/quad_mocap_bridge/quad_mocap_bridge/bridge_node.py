@@ -15,13 +15,15 @@ stale, and a jump back in time resets every track.
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
+import struct
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import rclpy
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from rclpy.clock import Clock, ClockType, JumpThreshold, TimeJump
@@ -32,13 +34,16 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.serialization import serialize_message
 
 from quad_core import messages as m
 from quad_core.config import ConfigError, spec
 from quad_core.params import declare
 from quad_mocap_bridge.conditioning import (
+    REJECTIONS,
     ConditionerConfig,
     Counters,
+    Pose,
     PoseConditioner,
     assess,
     stale_warning,
@@ -54,6 +59,15 @@ BAD_INPUT = 2
 DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: Rejection and stale warnings are logged at most this often.
 THROTTLE_S = 1.0
+#: The stream's counters that WARN its status, and how its message words them.
+UDP_PROBLEMS = {'bad_packets': 'bad datagrams', 'dropped_frames': 'frames dropped',
+                'refused_sources': 'datagrams from refused sources',
+                'stale_frames': 'repeated or reordered frames',
+                'frame_jumps': 'frame numbers ahead of the clock', 'restarts': 'restarts',
+                'reanchors': 'frame numberings re-anchored',
+                'unknown_objects': 'objects of unconfigured bodies',
+                'over_cap_objects': 'objects of bodies past udp.max_bodies',
+                'rearms': 'unanswered wake-ups'}
 _TOKEN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*')
 
 
@@ -88,9 +102,49 @@ class BridgeConfig(ConditionerConfig):
         return self.output_topic or f'/vrpn_mocap/{self.body}/pose'
 
     def conditioner(self) -> ConditionerConfig:
-        """The conditioner's part of the parameters."""
+        """The conditioner's part of the parameters. A replay re-times its stamps (at
+        ``replay.rate_factor``, 0 as fast as possible), so they may run ahead of the clock:
+        ``max_future_s`` is for the live sources."""
         names = [f.name for f in dataclasses.fields(ConditionerConfig)]
-        return ConditionerConfig(**{n: getattr(self, n) for n in names})
+        values = {n: getattr(self, n) for n in names}
+        if self.source == 'replay':
+            values['max_future_s'] = math.inf
+        return ConditionerConfig(**values)
+
+
+class PoseWire:
+    """PoseStamped (frame ``world``) serialised by writing the stamp and the pose into a
+    template that rclpy's own serializer made, and published as bytes: rclpy's conversion of a
+    message object cost two thirds of the UDP path's publish (measured in
+    ``bench/mocap_udp.py``). The field offsets are found in the template from sentinel values,
+    not assumed, and the bytes are rclpy's byte for byte (``tests/test_bridge_node.py``)."""
+
+    _SEC, _NSEC = 0x11223344, 0x55667788
+    #: Sentinels of position x, y, z and orientation x, y, z, w, in CDR's field order.
+    _POSE = (1.25, 2.5, 3.75, 4.125, 5.0625, 6.03125, 7.015625)
+
+    def __init__(self, frame_id: str = m.WORLD) -> None:
+        template = PoseStamped()
+        template.header.frame_id = frame_id
+        template.header.stamp.sec, template.header.stamp.nanosec = self._SEC, self._NSEC
+        p, q = template.pose.position, template.pose.orientation
+        p.x, p.y, p.z, q.x, q.y, q.z, q.w = self._POSE
+        data = serialize_message(template)
+        order = '<' if data[1] == 1 else '>'  # the CDR encapsulation: 1 little-endian
+        stamp_at = data.find(struct.pack(f'{order}iI', self._SEC, self._NSEC))
+        pose_at = data.find(struct.pack(f'{order}7d', *self._POSE))
+        if min(stamp_at, pose_at - stamp_at - 8) < 0 or pose_at + 56 != len(data):
+            raise RuntimeError('PoseStamped is not serialised as expected')
+        # The whole message as one struct: what precedes the stamp, the stamp, the frame id
+        # (between stamp and pose, constant), the pose.
+        self._struct = struct.Struct(f'{order}{stamp_at}siI{pose_at - stamp_at - 8}s7d')
+        self._head, self._frame = data[:stamp_at], data[stamp_at + 8:pose_at]
+
+    def encode(self, stamp_ns: int, xyz: tuple, wxyz: tuple) -> bytes:
+        """The serialised PoseStamped of a stamp in integer ns, position and (w, x, y, z)."""
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        return self._struct.pack(self._head, sec, nanosec, self._frame, *xyz, wxyz[1],
+                                 wxyz[2], wxyz[3], wxyz[0])
 
 
 @dataclass
@@ -101,13 +155,11 @@ class Track:
     conditioner: PoseConditioner
     pub: Publisher
     reported: Counters = field(default_factory=Counters)
-    #: (stale episode, monotonic time) of the last stale warning.
-    warned: tuple[int, float] = (-1, 0.0)
+    wire: PoseWire = field(default_factory=PoseWire)
 
-
-def ros_time(ns: int) -> Time:
-    """A stamp from integer nanoseconds, exactly."""
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    def publish(self, stamp_ns: int, pose: Pose) -> None:
+        """``pose`` with the capture stamp ``stamp_ns``, bit for bit."""
+        self.pub.publish(self.wire.encode(stamp_ns, pose.xyz, pose.wxyz))
 
 
 class BridgeNode(Node):
@@ -122,6 +174,8 @@ class BridgeNode(Node):
             self.track(body)
         #: When the node's clock was first seen running (the grace before the first pose).
         self._since: float | None = None
+        #: When each throttled warning was last logged (monotonic s), by key.
+        self._warned: dict[str, float] = {}
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         self.mavlink = MavlinkOutput.create(self, self.cfg.mavlink)
         #: The udp or replay input; None for the topic.
@@ -170,29 +224,47 @@ class BridgeNode(Node):
 
     def _on_pose(self, msg: PoseStamped) -> None:
         _, position, quaternion = m.from_pose(msg)
+        clock = self.get_clock()
         self.on_sample(self.cfg.body, m.stamp_ns(msg.header.stamp), position, quaternion,
-                       self.get_clock().now().nanoseconds)
+                       clock.now().nanoseconds,
+                       time.time_ns() if clock.ros_time_is_active else None)
 
     def on_sample(self, body: str, stamp_ns: int | None, position, quaternion,
-                  received_ns: int) -> bool:
-        """Condition one pose and publish it if accepted; no stamp: receive time − latency."""
-        track = self.track(body)
+                  received_ns: int, arrived_ns: int | None = None) -> bool:
+        """Condition one pose and publish it if accepted; no stamp: receive time − latency.
+        ``arrived_ns``: the arrival on the wall clock, where the node runs on simulation time
+        (the conditioner then judges stamps against it, not against the lagging /clock)."""
+        track = self.tracks.get(body) or self.track(body)
+        c = track.conditioner
         if stamp_ns is None:
-            stamp_ns = received_ns - round(track.conditioner.config.latency_s * 1e9)
-        pose = track.conditioner.condition(stamp_ns * 1e-9, position, quaternion,
-                                           received=received_ns * 1e-9)
+            stamp_ns = received_ns - round(c.config.latency_s * 1e9)
+        pose = c.condition(stamp_ns * 1e-9, position, quaternion, received_ns * 1e-9,
+                           None if arrived_ns is None else arrived_ns * 1e-9)
         if pose is None:
-            self.get_logger().warning(
-                f'rejected a pose of {body}: {track.conditioner.last_rejection} '
-                f'({track.conditioner.counters.rejected()} rejected so far)',
-                throttle_duration_sec=THROTTLE_S)
+            self.warn(f'rejected {body}', lambda: (
+                f'rejected a pose of {body}: {c.last_rejection} ({c.counters.rejected()} '
+                f'rejected so far: {rejection_counts(c.counters)})'))
             return False
-        out = m.pose_msg(0.0, pose.position, pose.quaternion, m.WORLD)
-        out.header.stamp = ros_time(stamp_ns)  # the capture stamp, bit for bit
-        track.pub.publish(out)
+        track.publish(stamp_ns, pose)
         if self.mavlink is not None and body == self.cfg.body:
             self.mavlink.forward(pose)
         return True
+
+    def warn(self, key: str, message: Callable[[], str]) -> None:
+        """Log ``message()`` at most once per THROTTLE_S for ``key``: throttled here, because
+        rclpy's throttle inspects the caller's stack on every call, which a flood of bad
+        datagrams would pay for each one."""
+        now = time.monotonic()
+        if now - self._warned.get(key, -THROTTLE_S) >= THROTTLE_S:
+            self._warned[key] = now
+            self.get_logger().warning(message())
+
+    def reset_tracks(self, why: str) -> None:
+        """Forget every body's track (its stamps no longer order the next ones): each starts
+        again on its next plausible pose."""
+        self.warn('reset', lambda: f'{why}: tracks of {", ".join(self.tracks)} reset')
+        for track in self.tracks.values():
+            track.conditioner.reset()
 
     def on_occluded(self, body: str) -> None:
         """A sample the source lost (counted; the stale watch tells when it lasts)."""
@@ -207,14 +279,10 @@ class BridgeNode(Node):
         for track in self.tracks.values():
             c = track.conditioner
             if c.stale(now) and (waited or c.last is not None):
-                self._warn_stale(track, now)
-
-    def _warn_stale(self, track: Track, now: float) -> None:
-        """The stale warning: at once when an episode starts, then once per THROTTLE_S."""
-        episode, wall = track.conditioner.counters.stale_events, time.monotonic()
-        if episode != track.warned[0] or wall - track.warned[1] >= THROTTLE_S:
-            track.warned = (episode, wall)
-            self.get_logger().warning(stale_warning(track.body, track.conditioner.age(now)))
+                # At most once per THROTTLE_S, even when episodes come faster (a backlog
+                # older than stale_timeout_s flickers): each is counted in stale_events.
+                self.warn(f'stale {track.body}', lambda t=track: stale_warning(
+                    t.body, t.conditioner.age(now)))
 
     def _publish_diagnostics(self) -> None:
         array = DiagnosticArray()
@@ -252,11 +320,9 @@ class BridgeNode(Node):
         progress."""
         values = self.input.as_dict()
         if isinstance(self.input, UdpInput):
-            problems = values['bad_packets'] + values['dropped_frames'] + \
-                values['refused_sources']
-            name, text = 'udp', (f'{values["bad_packets"]} bad datagrams, '
-                                 f'{values["dropped_frames"]} frames dropped, '
-                                 f'{values["refused_sources"]} datagrams from refused sources')
+            problems = sum(values[k] for k in UDP_PROBLEMS)
+            name, text = 'udp', ', '.join(f'{values[k]} {words}'
+                                          for k, words in UDP_PROBLEMS.items() if values[k])
         else:
             problems = 0
             name, text = 'replay', (f'{values["frames_sent"]} frames sent, {values["gaps"]} '
@@ -285,12 +351,14 @@ class BridgeNode(Node):
         super().destroy_node()
 
     def _on_time_jump(self, jump: TimeJump) -> None:
-        self.get_logger().warning(f'time jumped back {jump.delta.nanoseconds * -1e-9:g} s: '
-                                  f'tracks of {", ".join(self.tracks)} reset')
-        for track in self.tracks.values():
-            track.conditioner.reset()
+        self.reset_tracks(f'time jumped back {jump.delta.nanoseconds * -1e-9:g} s')
         if self.mavlink is not None:
             self.mavlink.link.reset_pose_stream()
+
+
+def rejection_counts(counters: Counters) -> dict[str, int]:
+    """The rejections so far, by reason (those that happened)."""
+    return {k: getattr(counters, k) for k in REJECTIONS if getattr(counters, k)}
 
 
 def _make_node() -> BridgeNode | None:
