@@ -37,3 +37,37 @@ def finite_state(pos: np.ndarray, vel: np.ndarray, euler: np.ndarray, rates: np.
                 and math.isfinite(rates[a])):
             return False
     return True
+
+
+@njit(cache=True)
+def control_dt(last_t: float, started: bool, t: float, max_step: float) -> tuple:
+    """How far a controller's filters and integrators advance at a call at time t, and
+    whether they restart; ``last_t`` is the time of the previous call.
+
+    - the first call (not ``started``): nothing to integrate yet, (0, True);
+    - 0 < t − last_t ≤ ``max_step``: the time that passed, exactly, (t − last_t, False);
+    - a gap, t − last_t > ``max_step`` (lost samples, a stalled loop): integrators advance by
+      ``max_step`` at most and the command and derivative filters restart, (max_step, True);
+    - a repeated or out-of-order stamp, t ≤ last_t: nothing advances, (0, False).
+    """
+    if not started:
+        return 0.0, True
+    dt = t - last_t
+    if not dt > 0.0:
+        return 0.0, False
+    if dt > max_step:
+        return max_step, True
+    return dt, False
+
+
+@njit(cache=True)
+def motors_off(out) -> None:
+    """One :data:`quad_core.types.COMMAND` record with the motors stopped: 0 V and 0 rad/s,
+    every other field NaN (no stage ran)."""
+    for a in range(3):
+        out.force[a] = out.position_surface[a] = out.attitude_setpoint[a] = np.nan
+        out.body_rate[a] = out.torque[a] = out.attitude_surface[a] = np.nan
+    out.thrust = np.nan
+    for i in range(4):
+        out.lift[i] = np.nan
+        out.voltage[i] = out.rotor_speed[i] = 0.0

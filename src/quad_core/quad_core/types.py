@@ -2,6 +2,10 @@
 
 Every array has a leading batch axis N (one row per simulated vehicle; N = 1 on a real vehicle),
 so one code path serves a flight and a Monte Carlo batch. Frames follow REP-103: world ENU.
+
+The per-vehicle records the numba kernels read and write are numpy structured dtypes: a field
+is read by name in Python (``command['voltage']``, an (N, 4) view) and in a kernel
+(``out[i].voltage[k]``), so no reader counts columns.
 """
 
 from __future__ import annotations
@@ -10,6 +14,54 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+
+F8 = np.float64
+
+#: What a controller tracks at one instant, one record per vehicle.
+REFERENCE = np.dtype([
+    ('position', F8, 3),  # x_d, m (world)
+    ('velocity', F8, 3),  # ẋ_d, m/s
+    ('acceleration', F8, 3),  # ẍ_d, m/s²
+    ('yaw', F8),  # ψ_d, rad
+    ('yaw_rate', F8),  # ψ̇_d, rad/s
+    ('yaw_acceleration', F8),  # ψ̈_d, rad/s²
+])
+
+#: What a controller sees of a vehicle, one record per vehicle (a recorded time series).
+STATE = np.dtype([
+    ('position', F8, 3),  # m (world)
+    ('velocity', F8, 3),  # m/s (world)
+    ('euler', F8, 3),  # (roll φ, pitch θ, yaw ψ), Z-Y-X, rad
+    ('euler_rate', F8, 3),  # (φ̇, θ̇, ψ̇), rad/s
+])
+
+#: One control step's output, stage by stage (Section 2 of the paper), one record per vehicle.
+#: Fields a controller does not compute are NaN (the PID and SE(3) have no sliding surfaces).
+COMMAND = np.dtype([
+    # position stage: eq. (9a)–(9c) and (11a)–(11c) for the SMC
+    ('force', F8, 3),  # (Fx, Fy, Fz), world frame, N
+    ('position_surface', F8, 3),  # (s_x, s_y, s_z), eq. (7a)–(7c)
+    # converter: eq. (4) for the SMC
+    ('thrust', F8),  # collective thrust F, N, eq. (4a)
+    ('attitude_setpoint', F8, 3),  # (φ_d, θ_d, ψ_d), rad, eq. (4b), (4c)
+    # attitude stage: eq. (10a)–(10c) and (11d)–(11f) for the SMC
+    ('body_rate', F8, 3),  # body-rate setpoint (p, q, r), rad/s
+    ('torque', F8, 3),  # (τ1 about body y, τ2 about body x, τ3 about body z), N·m
+    ('attitude_surface', F8, 3),  # (s_θ, s_φ, s_ψ), eq. (7d)–(7f)
+    # allocation: the inverse of eq. (2)
+    ('lift', F8, 4),  # per rotor, N
+    # limiter
+    ('voltage', F8, 4),  # motor voltages in [0, V_max], V
+    ('rotor_speed', F8, 4),  # the rotor speeds those voltages target, rad/s
+])
+
+
+def records(dtype: np.dtype, n: int) -> np.ndarray:
+    """(n,) records of ``dtype`` with every field NaN."""
+    out = np.empty(n, dtype)
+    for name in dtype.names:
+        out[name] = np.nan
+    return out
 
 
 @dataclass
@@ -24,6 +76,11 @@ class VehicleState:
     euler: np.ndarray
     #: (N, 3) Euler angle rates (φ̇, θ̇, ψ̇), rad/s.
     euler_rate: np.ndarray
+
+    @classmethod
+    def of(cls, rows: np.ndarray) -> VehicleState:
+        """The views of (N,) :data:`STATE` records."""
+        return cls(rows['position'], rows['velocity'], rows['euler'], rows['euler_rate'])
 
 
 @dataclass
@@ -43,30 +100,31 @@ class ReferenceSample:
     #: (…,) desired yaw acceleration, rad/s².
     yaw_acceleration: np.ndarray
 
-    def at(self, k: int) -> ReferenceSample:
+    def at(self, k: int | slice) -> ReferenceSample:
         """Sample k of a reference evaluated at T instants."""
         return ReferenceSample(self.position[k], self.velocity[k], self.acceleration[k],
                                self.yaw[k], self.yaw_rate[k], self.yaw_acceleration[k])
 
+    def records(self, n: int | None = None) -> np.ndarray:
+        """As :data:`REFERENCE` records: one per instant, or ``n`` copies of one instant."""
+        count = n if n is not None else np.shape(self.yaw)[0]
+        out = np.empty(count, REFERENCE)
+        for name in REFERENCE.names:
+            out[name] = getattr(self, name)
+        return out
 
-@dataclass
-class ControlCommand:
-    """A controller's output for N vehicles."""
-
-    #: (N, 4) motor voltages after the limiter, V.
-    voltage: np.ndarray
-    #: (N, 4) rotor speeds the voltages target, rad/s.
-    rotor_speed: np.ndarray
-    #: (N, 4) commanded (F N, τ1 N·m about body y, τ2 about x, τ3 about z), before the limiter.
-    wrench: np.ndarray
-    #: (N, 3) attitude setpoint (roll φ_d, pitch θ_d, yaw ψ_d), rad.
-    attitude_setpoint: np.ndarray
-    #: (N, 6) sliding surfaces (s_x, s_y, s_z, s_θ, s_φ, s_ψ); NaN for controllers without them.
-    surface: np.ndarray
+    @classmethod
+    def of(cls, rows: np.ndarray) -> ReferenceSample:
+        """The views of :data:`REFERENCE` records."""
+        return cls(*(rows[name] for name in REFERENCE.names))
 
 
 class Controller(Protocol):
-    """The one interface shared by the SMC presets and the baselines."""
+    """The one interface shared by the SMC presets and the baselines.
+
+    Every controller takes the time of each call from the sample it answers and integrates its
+    filters over the time that really passed (see :func:`quad_core.jit.control_dt`).
+    """
 
     #: Preset name, as reported.
     name: str
@@ -74,5 +132,12 @@ class Controller(Protocol):
     def reset(self, n: int) -> None:
         """Clear internal state (filters, integrators) for a batch of n vehicles."""
 
-    def update(self, t: float, state: VehicleState, ref: ReferenceSample) -> ControlCommand:
-        """One control step at time t (s) from the state and the reference."""
+    def restart(self, rows: np.ndarray) -> None:
+        """Clear the internal state of the vehicles where the (N,) mask ``rows`` is true, so
+        their next step starts afresh (a takeoff, a mission start)."""
+
+    def update(self, t: float, state: VehicleState, ref: np.ndarray,
+               active: np.ndarray) -> np.ndarray:
+        """One control step at time t (s) from the state and the (N,) :data:`REFERENCE`
+        records; (N,) :data:`COMMAND` records. Vehicles where the (N,) mask ``active`` is false
+        get their motors off and keep their internal state."""

@@ -1,4 +1,5 @@
-"""Attitude conventions (rotation.py) and the signal distributor / voltage limiter (mixer.py)."""
+"""Attitude conventions (rotation.py) and the signal distributor, allocation and voltage limiter
+stages (mixer.py)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,15 @@ import math
 import numpy as np
 import pytest
 
-from quad_core.mixer import allocation_matrix, mixer_matrix, plus_layout, voltage_limiter
+from quad_core.airframe import Propulsion
+from quad_core.mixer import (
+    allocation,
+    allocation_matrix,
+    limiter,
+    mixer_matrix,
+    plus_layout,
+    rotor_params,
+)
 from quad_core.rotation import (
     body_rates_from_euler,
     euler_from_quat,
@@ -18,6 +27,17 @@ from quad_core.rotation import (
 
 PI = math.pi
 KF, KV, VMAX = 1.0e-5, 102.6, 11.1
+ROTORS = rotor_params(mixer_matrix(*plus_layout(0.35), 0.035),
+                      Propulsion(thrust_coefficient=KF, kv_rad_s_per_v=KV, time_constant_s=0.02,
+                                 voltage_max_v=VMAX))[0]
+
+
+def voltage_limiter(lift: float) -> tuple[float, float]:
+    """Rotor 1's voltage and target speed for the same lift on every rotor: the thrust 4·lift
+    through the allocation stage's speed and the limiter."""
+    rotors = allocation(ROTORS, 4.0 * lift, (0.0, 0.0, 0.0))
+    motors = limiter(ROTORS, rotors.rotor_speed)
+    return motors.voltage[0], motors.rotor_speed[0]
 
 
 def rot_x(a: float) -> np.ndarray:
@@ -155,7 +175,7 @@ def test_body_rates_match_the_derivative_of_the_rotation_matrix():
 
 def test_voltage_limiter_inverts_the_propeller_model_inside_the_range():
     for lift in np.linspace(0.1, 12.0, 25):
-        voltage, speed = voltage_limiter(lift, KF, KV, VMAX)
+        voltage, speed = voltage_limiter(lift)
         assert 0.0 < voltage < VMAX
         assert speed == pytest.approx(KV * voltage, rel=1e-12)
         assert KF * speed**2 == pytest.approx(lift, rel=1e-12)
@@ -163,14 +183,14 @@ def test_voltage_limiter_inverts_the_propeller_model_inside_the_range():
 
 @pytest.mark.parametrize('lift', [1e3, 1e9, math.inf])
 def test_voltage_limiter_clamps_at_the_voltage_limit(lift):
-    voltage, speed = voltage_limiter(lift, KF, KV, VMAX)
+    voltage, speed = voltage_limiter(lift)
     assert voltage == VMAX
     assert speed == pytest.approx(KV * VMAX, rel=1e-12)
 
 
 @pytest.mark.parametrize('lift', [0.0, -1e-12, -5.0, -math.inf, math.nan])
 def test_voltage_limiter_maps_impossible_lift_to_zero_volts(lift):
-    voltage, speed = voltage_limiter(lift, KF, KV, VMAX)
+    voltage, speed = voltage_limiter(lift)
     assert voltage == 0.0
     assert speed == 0.0
 
@@ -179,7 +199,7 @@ def test_voltage_limiter_output_always_in_range():
     rng = np.random.default_rng(9)
     lifts = np.concatenate([rng.normal(0.0, 30.0, 500), [math.nan, math.inf, -math.inf]])
     for lift in lifts:
-        voltage, speed = voltage_limiter(float(lift), KF, KV, VMAX)
+        voltage, speed = voltage_limiter(float(lift))
         assert 0.0 <= voltage <= VMAX
         assert speed == pytest.approx(KV * voltage, rel=1e-12)
 
@@ -210,3 +230,13 @@ def test_allocation_matrix_raises_on_a_non_finite_mixer():
     M[1, 1] = math.nan
     with pytest.raises(ValueError):
         allocation_matrix(M)
+
+
+def test_the_allocation_stage_inverts_eq_2_and_names_what_it_returns():
+    M = mixer_matrix(*plus_layout(0.35), 0.035)
+    rng = np.random.default_rng(4)
+    for thrust, *torque in zip(rng.uniform(5, 30, 20), *rng.normal(0, 0.5, (3, 20))):
+        rotors = allocation(ROTORS, thrust, tuple(torque))
+        np.testing.assert_allclose(M @ np.array(rotors.lift), [thrust, *torque], atol=1e-12)
+        for lift, speed in zip(rotors.lift, rotors.rotor_speed):
+            assert speed == (pytest.approx(math.sqrt(lift / KF), rel=1e-14) if lift > 0 else 0.0)

@@ -10,10 +10,9 @@ import numpy as np
 from quad_core import config
 from quad_core.airframe import Airframe
 from quad_core.config import spec
-from quad_core.mixer import allocation_matrix
-from quad_core.types import ControlCommand, ReferenceSample, VehicleState
+from quad_core.mixer import rotor_params
+from quad_core.types import COMMAND, VehicleState
 from quad_smc import smc
-from quad_smc.differentiator import command_filter
 from quad_smc.gains import (
     SynthesisBounds,
     Uncertainty,
@@ -71,65 +70,62 @@ def load_preset(name_or_path: str | Path) -> SmcPreset:
 
 
 class SlidingModeController:
-    """The paper's SMC for a batch of vehicles sharing one nominal model and one reference."""
+    """The paper's SMC for a batch of vehicles sharing one nominal model."""
 
-    def __init__(self, name: str, row: np.ndarray, check: dict) -> None:
+    def __init__(self, name: str, params: np.ndarray, rotors: np.ndarray, check: dict) -> None:
         self.name = name
-        self.row = row
+        #: The (1,) :data:`quad_smc.smc.PARAMS` record.
+        self.params = params
+        #: The (1,) :data:`quad_core.mixer.ROTORS` record.
+        self.rotors = rotors
         #: Per channel: configured β, its eq. (13) bound and whether it holds.
         self.gain_check = check
         self.reset(1)
 
     def reset(self, n: int) -> None:
         """Clear the command filters and super-twisting integrals for n vehicles."""
-        self._filter = np.zeros((n, smc.FILTER_STATE))
-        self._integral = np.zeros((n, 6))
+        self.memory = np.zeros(n, smc.MEMORY)
         self._run = smc.control_parallel if n >= PARALLEL_FROM else smc.control_serial
 
-    def update(self, t: float, state: VehicleState, ref: ReferenceSample) -> ControlCommand:
-        """One control period: the reference is shared by every vehicle of the batch."""
-        out = np.empty((state.position.shape[0], 21))
-        self._run(self.row, state.position, state.velocity, state.euler, state.euler_rate,
-                  ref.position, ref.velocity, ref.acceleration, float(ref.yaw),
-                  float(ref.yaw_rate), float(ref.yaw_acceleration), self._filter,
-                  self._integral, out)
-        return ControlCommand(out[:, :4], out[:, 4:8], out[:, 8:12], out[:, 12:15],
-                              out[:, 15:21])
+    def restart(self, rows: np.ndarray) -> None:
+        """Start the filters and integrals of these vehicles afresh at their next step."""
+        self.memory['started'][rows] = False
+
+    def update(self, t: float, state: VehicleState, ref: np.ndarray,
+               active: np.ndarray) -> np.ndarray:
+        """One control step at t, each vehicle on its own reference record."""
+        out = np.empty(self.memory.shape[0], COMMAND)
+        self._run(self.params, self.rotors, t, state.position, state.velocity, state.euler,
+                  state.euler_rate, ref, active, self.memory, out)
+        return out
 
 
-def pack_row(preset: SmcPreset, nominal: Airframe, beta: np.ndarray,
-             control_rate_hz: float) -> np.ndarray:
-    """The flat parameter row the kernels of :mod:`quad_smc.smc` read."""
-    dt = 1.0 / control_rate_hz
-    f = preset.command_filter
-    wn = f.natural_frequency_rad_s
-    prop = nominal.propulsion
-    row = np.zeros(smc.SIZE)
-    row[:smc.LAMBDA] = (nominal.mass_kg, nominal.gravity_m_s2, *nominal.inertia_kg_m2,
-                        *nominal.drag_n_s_m)
-    row[smc.LAMBDA:smc.BETA] = preset.lambdas
-    row[smc.BETA:smc.SHAPE] = beta
-    row[smc.SHAPE:smc.LAW] = preset.law_shape or np.ones(6)
-    row[smc.LAW] = LAWS[preset.reaching_law]
-    row[smc.FILTER:smc.FILTER + 6] = command_filter(wn, f.damping, dt).ravel()
-    row[smc.FILTER + 6:smc.FILTER + 8] = wn**2, 2.0 * f.damping * wn
-    row[smc.TILT_MAX] = preset.tilt_max_rad
-    row[smc.FZ_MIN] = preset.min_vertical_force * nominal.mass_kg * nominal.gravity_m_s2
-    row[smc.KF:smc.DT] = prop.thrust_coefficient, prop.kv_rad_s_per_v, prop.voltage_max_v
-    row[smc.DT] = dt
-    row[smc.ALLOC:] = allocation_matrix(nominal.mixer).ravel()
-    return row
+def pack_params(preset: SmcPreset, nominal: Airframe, beta: np.ndarray,
+                max_step_s: float) -> np.ndarray:
+    """The (1,) :data:`quad_smc.smc.PARAMS` record the kernels read."""
+    p = np.zeros(1, smc.PARAMS)
+    p['mass'], p['gravity'] = nominal.mass_kg, nominal.gravity_m_s2
+    p['inertia'], p['drag'] = nominal.inertia_kg_m2, nominal.drag_n_s_m
+    p['lam'], p['beta'] = preset.lambdas, beta
+    p['shape'] = preset.law_shape or np.ones(6)
+    p['law'] = LAWS[preset.reaching_law]
+    p['filter_frequency'] = preset.command_filter.natural_frequency_rad_s
+    p['filter_damping'] = preset.command_filter.damping
+    p['tilt_max'] = preset.tilt_max_rad
+    p['fz_min'] = preset.min_vertical_force * nominal.mass_kg * nominal.gravity_m_s2
+    p['max_step'] = max_step_s
+    return p
 
 
 def build_smc(preset: SmcPreset, nominal: Airframe, uncertainty: Uncertainty,
-              v_bar: np.ndarray, a_bar: np.ndarray, control_rate_hz: float,
+              v_bar: np.ndarray, a_bar: np.ndarray, max_step_s: float,
               yaw_accel_bar: float = 0.0) -> SlidingModeController:
-    """A controller for the nominal airframe, with β fixed or synthesized from eq. (13)."""
+    """A controller for the nominal airframe, with β fixed or synthesized from eq. (13);
+    steps longer than ``max_step_s`` are gaps (:func:`quad_core.jit.control_dt`)."""
     bound = switching_gain_bounds(nominal, np.asarray(preset.lambdas), uncertainty,
                                   preset.synthesis, v_bar, a_bar, yaw_accel_bar)
     beta = bound if preset.gains == 'synthesize' else np.asarray(preset.beta)
     check = gain_check(beta, bound)
     warn_low_gains(check, preset.name)
-    return SlidingModeController(preset.name, pack_row(preset, nominal, beta, control_rate_hz),
-                                 check)
-
+    return SlidingModeController(preset.name, pack_params(preset, nominal, beta, max_step_s),
+                                 rotor_params(nominal.mixer, nominal.propulsion), check)

@@ -41,13 +41,13 @@ def load_controller(name_or_path: str | Path) -> ControllerConfig:
 
 
 def build_controller(cfg: ControllerConfig, nominal: Airframe, uncertainty: Uncertainty,
-                     v_bar: np.ndarray, a_bar: np.ndarray,
-                     control_rate_hz: float) -> Controller:
-    """The controller for the nominal airframe; v̄, ā (per axis) feed the SMC's eq. (13)."""
+                     v_bar: np.ndarray, a_bar: np.ndarray, max_step_s: float) -> Controller:
+    """The controller for the nominal airframe; v̄, ā (per axis) feed the SMC's eq. (13), and
+    a step longer than ``max_step_s`` is a gap (:func:`quad_core.jit.control_dt`)."""
     if isinstance(cfg, SmcPreset):
-        return build_smc(cfg, nominal, uncertainty, v_bar, a_bar, control_rate_hz)
+        return build_smc(cfg, nominal, uncertainty, v_bar, a_bar, max_step_s)
     if isinstance(cfg, PidConfig):
-        return build_pid(cfg, nominal, control_rate_hz)
+        return build_pid(cfg, nominal, max_step_s)
     if isinstance(cfg, Se3Config):
         return build_se3(cfg, nominal)
     raise TypeError(f'not a controller config: {cfg!r}')

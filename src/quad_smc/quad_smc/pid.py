@@ -14,25 +14,33 @@ control rate:
 
 Anti-windup is conditional integration with clamping: the velocity integral holds while the
 thrust vector is being limited, the rate integral while any motor is outside [0, max lift],
-and each integral is clamped to its ``*_integral_max``. The wrench goes through the same
-inverse of eq. (2) and voltage limiter as the SMC. Not modelled from PX4: the mixer's
-desaturation (air mode) and the reduced-attitude yaw weighting.
+and each integral is clamped to its ``*_integral_max``. Every integral and derivative filter
+advances over the time since the previous call (:func:`quad_core.jit.control_dt`): the
+integrals integrate the error held since then, the derivative filters are discretized exactly
+for that step, and a first call or a gap restarts the derivatives without a kick.
+
+The stages and their records are the SMC's (:mod:`quad_smc.smc`): the position stage (steps
+1–2) gives the thrust vector as the force, the converter its thrust and attitude setpoint, the
+attitude stage (3–4) the body-rate setpoint and the torques; the same allocation (inverse of
+eq. (2)) and voltage limiter follow. Not modelled from PX4: the mixer's desaturation (air
+mode) and the reduced-attitude yaw weighting.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
 
 from quad_core.airframe import Airframe
 from quad_core.config import spec
-from quad_core.jit import finite_state, serial_and_parallel
-from quad_core.mixer import allocation_matrix, voltage_limiter
+from quad_core.jit import control_dt, finite_state, motors_off, serial_and_parallel
+from quad_core.mixer import allocation, limiter, rotor_params, write_rotors
 from quad_core.rotation import body_rates_from_euler, quat_from_euler
-from quad_core.types import ControlCommand, ReferenceSample, VehicleState
+from quad_core.types import COMMAND, VehicleState
 
 #: Batches at least this large run on all cores.
 PARALLEL_FROM = 64
@@ -72,44 +80,67 @@ class PidConfig:
     rate_derivative_cutoff_hz: float = spec(30.0, low=0.1, high=1000.0, unit='Hz')
 
 
-# Packed parameter row.
-MASS, GRAVITY, INERTIA = 0, 1, 2
-POS_P, VEL_MAX, VEL_P, VEL_I, VEL_D, VEL_I_MAX = 5, 8, 11, 14, 17, 20
-ATT_P, RATE_MAX, RATE_P, RATE_I, RATE_D, RATE_I_MAX = 23, 26, 29, 32, 35, 38
-TILT_MAX, FZ_MIN, LIFT_MAX, VEL_ALPHA, RATE_ALPHA, DT, KF, KV, VMAX = range(41, 50)
-#: The 4×4 inverse of eq. (2), row-major.
-ALLOC = 50
-SIZE = ALLOC + 16
-# Per-vehicle state: integrals, previous measurement and filtered derivative of velocity and
-# body rates, then a started flag.
-VEL_INT, RATE_INT, VEL_PREV, VEL_DOT, RATE_PREV, RATE_DOT, STARTED = 0, 3, 6, 9, 12, 15, 18
-STATE_SIZE = 19
+F8 = np.float64
+#: The cascade's parameters; gain triples are (x, y, z) in the world or (roll, pitch, yaw)
+#: about the body axes, as in :class:`PidConfig`.
+PARAMS = np.dtype([
+    ('mass', F8), ('gravity', F8), ('inertia', F8, 3),  # m̂, g, (Î_x, Î_y, Î_z)
+    ('position_p', F8, 3), ('velocity_max', F8, 3),
+    ('velocity_p', F8, 3), ('velocity_i', F8, 3), ('velocity_d', F8, 3),
+    ('velocity_integral_max', F8, 3), ('velocity_cutoff', F8),  # the derivative's, rad/s
+    ('attitude_p', F8, 3), ('rate_max', F8, 3),
+    ('rate_p', F8, 3), ('rate_i', F8, 3), ('rate_d', F8, 3),
+    ('rate_integral_max', F8, 3), ('rate_cutoff', F8),
+    ('tilt_max', F8), ('fz_min', F8), ('thrust_max', F8),  # rad, N, N
+    ('max_step', F8),  # longest step integrated; longer is a gap (control_dt), s
+])
+
+#: One vehicle's state between calls: the integrals, the derivative filters, and what the
+#: integrals integrate until the next call (the errors, and whether the output was limited).
+MEMORY = np.dtype([
+    ('t', F8), ('started', np.bool_),
+    ('velocity_integral', F8, 3), ('rate_integral', F8, 3),
+    ('velocity_prev', F8, 3), ('velocity_dot', F8, 3),
+    ('rate_prev', F8, 3), ('rate_dot', F8, 3),
+    ('velocity_error', F8, 3), ('rate_error', F8, 3),
+    ('velocity_hold', np.bool_), ('rate_hold', np.bool_),  # anti-windup: limited at t
+])
 
 
-def pack_row(cfg: PidConfig, nominal: Airframe, control_rate_hz: float) -> np.ndarray:
-    """The flat parameter row the kernel reads."""
-    dt = 1.0 / control_rate_hz
-    prop = nominal.propulsion
-    row = np.zeros(SIZE)
-    row[MASS], row[GRAVITY] = nominal.mass_kg, nominal.gravity_m_s2
-    row[INERTIA:POS_P] = nominal.inertia_kg_m2
-    for start, gains in ((POS_P, cfg.position_p), (VEL_MAX, cfg.velocity_max_m_s),
-                         (VEL_P, cfg.velocity_p), (VEL_I, cfg.velocity_i),
-                         (VEL_D, cfg.velocity_d), (VEL_I_MAX, cfg.velocity_integral_max_m_s2),
-                         (ATT_P, cfg.attitude_p), (RATE_MAX, cfg.rate_max_rad_s),
-                         (RATE_P, cfg.rate_p), (RATE_I, cfg.rate_i), (RATE_D, cfg.rate_d),
-                         (RATE_I_MAX, cfg.rate_integral_max_rad_s2)):
-        row[start:start + 3] = gains
-    row[TILT_MAX] = cfg.tilt_max_rad
-    row[FZ_MIN] = cfg.min_vertical_force * nominal.mass_kg * nominal.gravity_m_s2
-    row[LIFT_MAX] = prop.max_lift_n
-    # First-order low-pass x_f += α (x − x_f), the exact discretization of the cutoff.
-    row[VEL_ALPHA] = 1.0 - math.exp(-2.0 * math.pi * cfg.velocity_derivative_cutoff_hz * dt)
-    row[RATE_ALPHA] = 1.0 - math.exp(-2.0 * math.pi * cfg.rate_derivative_cutoff_hz * dt)
-    row[DT], row[KF], row[KV], row[VMAX] = (dt, prop.thrust_coefficient, prop.kv_rad_s_per_v,
-                                            prop.voltage_max_v)
-    row[ALLOC:] = allocation_matrix(nominal.mixer).ravel()
-    return row
+def pack_params(cfg: PidConfig, nominal: Airframe, max_step_s: float) -> np.ndarray:
+    """The (1,) :data:`PARAMS` record the kernel reads."""
+    p = np.zeros(1, PARAMS)
+    p['mass'], p['gravity'], p['inertia'] = (nominal.mass_kg, nominal.gravity_m_s2,
+                                             nominal.inertia_kg_m2)
+    for name in ('position_p', 'velocity_p', 'velocity_i', 'velocity_d', 'attitude_p',
+                 'rate_p', 'rate_i', 'rate_d'):
+        p[name] = getattr(cfg, name)
+    p['velocity_max'], p['rate_max'] = cfg.velocity_max_m_s, cfg.rate_max_rad_s
+    p['velocity_integral_max'] = cfg.velocity_integral_max_m_s2
+    p['rate_integral_max'] = cfg.rate_integral_max_rad_s2
+    p['velocity_cutoff'] = 2.0 * math.pi * cfg.velocity_derivative_cutoff_hz
+    p['rate_cutoff'] = 2.0 * math.pi * cfg.rate_derivative_cutoff_hz
+    p['tilt_max'] = cfg.tilt_max_rad
+    p['fz_min'] = cfg.min_vertical_force * nominal.mass_kg * nominal.gravity_m_s2
+    p['thrust_max'] = 4.0 * nominal.propulsion.max_lift_n
+    p['max_step'] = max_step_s
+    return p
+
+
+class ThrustVector(NamedTuple):
+    """The position stage: the limited thrust vector (Fx, Fy, Fz), world, N, and whether it
+    was limited (the velocity integral then holds)."""
+
+    force: tuple
+    limited: bool
+
+
+class RateOut(NamedTuple):
+    """The attitude stage: torques (τ1 about y, τ2 about x, τ3 about z), N·m, and the body-rate
+    setpoint ω_sp (p, q, r), rad/s."""
+
+    torque: tuple
+    body_rate: tuple
 
 
 @njit(cache=True)
@@ -118,55 +149,71 @@ def _clamp(x: float, limit: float) -> float:
 
 
 @njit(cache=True)
-def _filtered_derivative(c: np.ndarray, s: np.ndarray, prev: int, dot: int, a: int,
-                         value: float, alpha: float) -> float:
-    """Low-passed finite difference of one measured component; updates the state."""
-    s[dot + a] += alpha * ((value - s[prev + a]) / c[DT] - s[dot + a])
-    s[prev + a] = value
-    return s[dot + a]
+def _integrate(integral, error, gain, limit, hold: bool, dt: float) -> None:
+    """Clamped integral of the error held since the previous call, unless the output was
+    limited then (conditional integration, the anti-windup)."""
+    if hold:
+        return
+    for a in range(3):
+        integral[a] = _clamp(integral[a] + gain[a] * error[a] * dt, limit[a])
 
 
 @njit(cache=True)
-def _thrust_vector(c: np.ndarray, pos: np.ndarray, vel: np.ndarray, ref: np.ndarray,
-                   s: np.ndarray) -> tuple:
-    """Position P and velocity PID to the limited thrust vector F (world, N)."""
-    acc = np.empty(3)
-    e_v = np.empty(3)
+def _derivative(prev, dot, value: tuple, cutoff: float, dt: float, restart: bool) -> None:
+    """A low-passed finite difference of a measured 3-vector over the time that passed: the
+    first-order low-pass at ``cutoff`` discretized exactly for dt, α = 1 − e^{−ω_c dt}. A
+    restart (first call, a gap) takes the value as it is, with no derivative kick."""
+    alpha = 1.0 - math.exp(-cutoff * dt)
     for a in range(3):
-        v_sp = ref[3 + a] + _clamp(c[POS_P + a] * (ref[a] - pos[a]), c[VEL_MAX + a])
-        e_v[a] = v_sp - vel[a]
-        v_dot = _filtered_derivative(c, s, VEL_PREV, VEL_DOT, a, vel[a], c[VEL_ALPHA])
-        acc[a] = (ref[6 + a] + c[VEL_P + a] * e_v[a] + s[VEL_INT + a]
-                  - c[VEL_D + a] * v_dot)
-    fx, fy = c[MASS] * acc[0], c[MASS] * acc[1]
-    fz = c[MASS] * (acc[2] + c[GRAVITY])
-    limited = fz < c[FZ_MIN]
-    fz = max(fz, c[FZ_MIN])
+        if restart:
+            dot[a] = 0.0
+        elif dt > 0.0:
+            dot[a] += alpha * ((value[a] - prev[a]) / dt - dot[a])
+        prev[a] = value[a]
+
+
+@njit(cache=True)
+def thrust_vector(p, mem, pos, vel, ref, dt: float, restart: bool) -> ThrustVector:
+    """Position P and velocity PID to the limited thrust vector (PX4's mc_pos_control)."""
+    _integrate(mem.velocity_integral, mem.velocity_error, p.velocity_i,
+               p.velocity_integral_max, mem.velocity_hold, dt)
+    _derivative(mem.velocity_prev, mem.velocity_dot, (vel[0], vel[1], vel[2]),
+                p.velocity_cutoff, dt, restart)
+    acc = np.empty(3)
+    for a in range(3):
+        v_sp = ref.velocity[a] + _clamp(p.position_p[a] * (ref.position[a] - pos[a]),
+                                        p.velocity_max[a])
+        mem.velocity_error[a] = v_sp - vel[a]
+        acc[a] = (ref.acceleration[a] + p.velocity_p[a] * mem.velocity_error[a]
+                  + mem.velocity_integral[a] - p.velocity_d[a] * mem.velocity_dot[a])
+    fx, fy = p.mass * acc[0], p.mass * acc[1]
+    fz = p.mass * (acc[2] + p.gravity)
+    limited = fz < p.fz_min
+    fz = max(fz, p.fz_min)
     horizontal = math.hypot(fx, fy)
-    reach = fz * math.tan(c[TILT_MAX])
+    reach = fz * math.tan(p.tilt_max)
     if horizontal > reach:
         fx, fy, limited = fx * reach / horizontal, fy * reach / horizontal, True
-    norm = math.sqrt(fx * fx + fy * fy + fz * fz)
-    if norm > 4.0 * c[LIFT_MAX]:
+    if math.sqrt(fx * fx + fy * fy + fz * fz) > p.thrust_max:
         limited = True
-    if not limited:  # anti-windup: integrate only while the output is not being limited
-        for a in range(3):
-            s[VEL_INT + a] = _clamp(s[VEL_INT + a] + c[VEL_I + a] * e_v[a] * c[DT],
-                                    c[VEL_I_MAX + a])
-    return fx / norm, fy / norm, fz / norm, min(norm, 4.0 * c[LIFT_MAX])
+    mem.velocity_hold = limited
+    return ThrustVector((fx, fy, fz), limited)
 
 
 @njit(cache=True)
-def _attitude_setpoint(bx: float, by: float, bz: float, yaw: float) -> tuple:
-    """(roll, pitch) of the Z-Y-X attitude whose body z is b at heading yaw."""
+def converter(p, force: tuple, yaw: float) -> tuple:
+    """Thrust |F| capped at the rotors' total lift (PX4's thrust vector), and the (roll,
+    pitch) of the Z-Y-X attitude whose body z is along F at heading yaw."""
+    norm = math.sqrt(force[0] ** 2 + force[1] ** 2 + force[2] ** 2)
+    bx, by, bz = force[0] / norm, force[1] / norm, force[2] / norm
     a = math.cos(yaw) * bx + math.sin(yaw) * by  # sin θ cos φ
     b = -math.sin(yaw) * bx + math.cos(yaw) * by  # −sin φ
-    return math.asin(_clamp(-b, 1.0)), math.atan2(a, bz)
+    return min(norm, p.thrust_max), math.asin(_clamp(-b, 1.0)), math.atan2(a, bz)
 
 
 @njit(cache=True)
-def _rate_setpoint(c: np.ndarray, euler: np.ndarray, roll_d: float, pitch_d: float,
-                   yaw_d: float, yaw_rate_d: float) -> tuple:
+def rate_setpoint(p, euler, roll_d: float, pitch_d: float, yaw_d: float,
+                  yaw_rate_d: float) -> tuple:
     """PX4's attitude P: ω_sp = 2 K_att sign(q_e,w) q_e,xyz, plus the yaw-rate feedforward."""
     w, x, y, z = quat_from_euler(euler[0], euler[1], euler[2])
     dw, dx, dy, dz = quat_from_euler(roll_d, pitch_d, yaw_d)
@@ -177,98 +224,105 @@ def _rate_setpoint(c: np.ndarray, euler: np.ndarray, roll_d: float, pitch_d: flo
     ez = w * dz - x * dy + y * dx - z * dw
     sgn = 1.0 if ew >= 0.0 else -1.0
     ff = body_rates_from_euler(euler[0], euler[1], 0.0, 0.0, yaw_rate_d)
-    return (_clamp(2.0 * c[ATT_P] * sgn * ex + ff[0], c[RATE_MAX]),
-            _clamp(2.0 * c[ATT_P + 1] * sgn * ey + ff[1], c[RATE_MAX + 1]),
-            _clamp(2.0 * c[ATT_P + 2] * sgn * ez + ff[2], c[RATE_MAX + 2]))
+    return (_clamp(2.0 * p.attitude_p[0] * sgn * ex + ff[0], p.rate_max[0]),
+            _clamp(2.0 * p.attitude_p[1] * sgn * ey + ff[1], p.rate_max[1]),
+            _clamp(2.0 * p.attitude_p[2] * sgn * ez + ff[2], p.rate_max[2]))
 
 
 @njit(cache=True)
-def control_step(c: np.ndarray, pos: np.ndarray, vel: np.ndarray, euler: np.ndarray,
-                 euler_rate: np.ndarray, ref: np.ndarray, s: np.ndarray,
-                 out: np.ndarray) -> None:
-    """One vehicle, one control period; ``ref`` and ``out`` are laid out as in
-    :func:`quad_smc.smc.control_step` (the surfaces are NaN). A non-finite state gives 0 V and
-    leaves the integrals and filters untouched."""
-    out[15:21] = np.nan
-    if not finite_state(pos, vel, euler, euler_rate):
-        out[:8] = 0.0
-        out[8:15] = np.nan
-        return
-    if s[STARTED] == 0.0:  # no derivative kick on the first step
-        w0 = body_rates_from_euler(euler[0], euler[1], euler_rate[0], euler_rate[1],
-                                   euler_rate[2])
-        for a in range(3):
-            s[VEL_PREV + a], s[RATE_PREV + a] = vel[a], w0[a]
-        s[STARTED] = 1.0
-    bx, by, bz, thrust = _thrust_vector(c, pos, vel, ref, s)
-    roll_d, pitch_d = _attitude_setpoint(bx, by, bz, ref[9])
-    w_sp = _rate_setpoint(c, euler, roll_d, pitch_d, ref[9], ref[10])
+def attitude_stage(p, mem, euler, euler_rate, roll_d: float, pitch_d: float, ref, dt: float,
+                   restart: bool) -> RateOut:
+    """Attitude P to the rate setpoint, rate PID to the torque τ = Î α + ω × Î ω
+    (PX4's mc_att_control and mc_rate_control)."""
+    w_sp = rate_setpoint(p, euler, roll_d, pitch_d, ref.yaw, ref.yaw_rate)
     w = body_rates_from_euler(euler[0], euler[1], euler_rate[0], euler_rate[1], euler_rate[2])
-    i_body = (c[INERTIA], c[INERTIA + 1], c[INERTIA + 2])
+    _integrate(mem.rate_integral, mem.rate_error, p.rate_i, p.rate_integral_max,
+               mem.rate_hold, dt)
+    _derivative(mem.rate_prev, mem.rate_dot, w, p.rate_cutoff, dt, restart)
     alpha = np.empty(3)
     for a in range(3):
-        w_dot = _filtered_derivative(c, s, RATE_PREV, RATE_DOT, a, w[a], c[RATE_ALPHA])
-        alpha[a] = (c[RATE_P + a] * (w_sp[a] - w[a]) + s[RATE_INT + a]
-                    - c[RATE_D + a] * w_dot)
-    # τ = Î α + ω × Î ω about body (x, y, z); the wrench is (F, τ1 about y, τ2 about x, τ3).
-    tau_x = i_body[0] * alpha[0] + (i_body[2] - i_body[1]) * w[1] * w[2]
-    tau_y = i_body[1] * alpha[1] + (i_body[0] - i_body[2]) * w[2] * w[0]
-    tau_z = i_body[2] * alpha[2] + (i_body[1] - i_body[0]) * w[0] * w[1]
-    wrench = out[8:12]
-    wrench[0], wrench[1], wrench[2], wrench[3] = thrust, tau_y, tau_x, tau_z
-    saturated = False
-    for i in range(4):  # the inverse of eq. (2) and the voltage limiter, as the SMC
-        lift = 0.0
-        for r in range(4):
-            lift += c[ALLOC + 4 * i + r] * wrench[r]
-        saturated |= not 0.0 <= lift <= c[LIFT_MAX]
-        out[i], out[4 + i] = voltage_limiter(lift, c[KF], c[KV], c[VMAX])
-    if not saturated:
+        mem.rate_error[a] = w_sp[a] - w[a]
+        alpha[a] = (p.rate_p[a] * mem.rate_error[a] + mem.rate_integral[a]
+                    - p.rate_d[a] * mem.rate_dot[a])
+    ix, iy, iz = p.inertia[0], p.inertia[1], p.inertia[2]
+    tau_x = ix * alpha[0] + (iz - iy) * w[1] * w[2]
+    tau_y = iy * alpha[1] + (ix - iz) * w[2] * w[0]
+    tau_z = iz * alpha[2] + (iy - ix) * w[0] * w[1]
+    return RateOut((tau_y, tau_x, tau_z), w_sp)
+
+
+@njit(cache=True)
+def control_step(p, rotors, t: float, pos, vel, euler, euler_rate, ref, mem, out) -> None:
+    """One vehicle, one control step at time t, into its COMMAND record (no sliding surfaces:
+    NaN). A non-finite state gives 0 V and leaves the integrals and filters untouched."""
+    if not finite_state(pos, vel, euler, euler_rate):
+        motors_off(out)
+        return
+    dt, restart = control_dt(mem.t, mem.started, t, p.max_step)
+    if not mem.started:
         for a in range(3):
-            s[RATE_INT + a] = _clamp(s[RATE_INT + a] + c[RATE_I + a] * (w_sp[a] - w[a]) * c[DT],
-                                     c[RATE_I_MAX + a])
-    out[12], out[13], out[14] = roll_d, pitch_d, ref[9]
+            mem.velocity_integral[a] = mem.rate_integral[a] = 0.0
+    force = thrust_vector(p, mem, pos, vel, ref, dt, restart)
+    thrust, roll_d, pitch_d = converter(p, force.force, ref.yaw)
+    att = attitude_stage(p, mem, euler, euler_rate, roll_d, pitch_d, ref, dt, restart)
+    rot = allocation(rotors, thrust, att.torque)
+    saturated = False
+    for i in range(4):  # anti-windup of the rate integral: any motor outside [0, max lift]
+        saturated |= not 0.0 <= rot.lift[i] <= rotors.lift_max
+    mem.rate_hold = saturated
+    write_rotors(out, rot, limiter(rotors, rot.rotor_speed))
+    for a in range(3):
+        out.force[a], out.torque[a], out.body_rate[a] = force.force[a], att.torque[a], \
+            att.body_rate[a]
+        out.position_surface[a] = out.attitude_surface[a] = np.nan
+    out.thrust = thrust
+    out.attitude_setpoint[0], out.attitude_setpoint[1], out.attitude_setpoint[2] = (
+        roll_d, pitch_d, ref.yaw)
+    mem.t, mem.started = max(mem.t, t) if mem.started else t, True
 
 
-def _control_batch(c: np.ndarray, pos: np.ndarray, vel: np.ndarray, euler: np.ndarray,
-                   rates: np.ndarray, ref: np.ndarray, s: np.ndarray, out: np.ndarray) -> None:
+def _control_batch(p, rotors, t: float, pos, vel, euler, rates, ref, active, mem, out) -> None:
     for i in prange(pos.shape[0]):
-        control_step(c, pos[i], vel[i], euler[i], rates[i], ref, s[i], out[i])
+        if active[i]:
+            control_step(p[0], rotors[0], t, pos[i], vel[i], euler[i], rates[i], ref[i], mem[i],
+                         out[i])
+        else:
+            motors_off(out[i])
 
 
 control_serial, control_parallel = serial_and_parallel(_control_batch)
 
 
-def reference_row(ref: ReferenceSample) -> np.ndarray:
-    """(x_d, ẋ_d, ẍ_d, ψ_d, ψ̇_d, ψ̈_d) as the 12 values the kernels read."""
-    row = np.empty(12)
-    row[0:3], row[3:6], row[6:9] = ref.position, ref.velocity, ref.acceleration
-    row[9:12] = float(ref.yaw), float(ref.yaw_rate), float(ref.yaw_acceleration)
-    return row
-
-
 class CascadedPid:
-    """The cascade for a batch of vehicles sharing one nominal model and one reference."""
+    """The cascade for a batch of vehicles sharing one nominal model."""
 
-    def __init__(self, name: str, row: np.ndarray) -> None:
+    def __init__(self, name: str, params: np.ndarray, rotors: np.ndarray) -> None:
         self.name = name
-        self.row = row
+        #: The (1,) :data:`PARAMS` record.
+        self.params = params
+        #: The (1,) :data:`quad_core.mixer.ROTORS` record.
+        self.rotors = rotors
         self.reset(1)
 
     def reset(self, n: int) -> None:
         """Zero the integrals and derivative filters of n vehicles."""
-        self._state = np.zeros((n, STATE_SIZE))
+        self.memory = np.zeros(n, MEMORY)
         self._run = control_parallel if n >= PARALLEL_FROM else control_serial
 
-    def update(self, t: float, state: VehicleState, ref: ReferenceSample) -> ControlCommand:
-        """One control period."""
-        out = np.empty((state.position.shape[0], 21))
-        self._run(self.row, state.position, state.velocity, state.euler, state.euler_rate,
-                  reference_row(ref), self._state, out)
-        return ControlCommand(out[:, :4], out[:, 4:8], out[:, 8:12], out[:, 12:15],
-                              out[:, 15:21])
+    def restart(self, rows: np.ndarray) -> None:
+        """Start the integrals and filters of these vehicles afresh at their next step."""
+        self.memory['started'][rows] = False
+
+    def update(self, t: float, state: VehicleState, ref: np.ndarray,
+               active: np.ndarray) -> np.ndarray:
+        """One control step at t, each vehicle on its own reference record."""
+        out = np.empty(self.memory.shape[0], COMMAND)
+        self._run(self.params, self.rotors, t, state.position, state.velocity, state.euler,
+                  state.euler_rate, ref, active, self.memory, out)
+        return out
 
 
-def build_pid(cfg: PidConfig, nominal: Airframe, control_rate_hz: float) -> CascadedPid:
-    """The cascade for the nominal airframe at the control rate."""
-    return CascadedPid(cfg.name, pack_row(cfg, nominal, control_rate_hz))
+def build_pid(cfg: PidConfig, nominal: Airframe, max_step_s: float) -> CascadedPid:
+    """The cascade for the nominal airframe; steps longer than ``max_step_s`` are gaps."""
+    return CascadedPid(cfg.name, pack_params(cfg, nominal, max_step_s),
+                       rotor_params(nominal.mixer, nominal.propulsion))

@@ -17,9 +17,9 @@ import numpy as np
 
 from quad_core.airframe import Airframe
 from quad_core.config import spec
-from quad_core.mixer import allocation_matrix, voltage_limiter
+from quad_core.mixer import allocation, limiter, rotor_params
 from quad_core.rotation import body_rates_from_euler, euler_from_quat, quat_from_euler
-from quad_core.types import ControlCommand, ReferenceSample, VehicleState
+from quad_core.types import COMMAND, VehicleState, records
 
 #: SE3Control's gravity, hard-coded in RotorPy, m/s².
 ROTORPY_GRAVITY = 9.81
@@ -81,51 +81,62 @@ def rotorpy_state(state: VehicleState, i: int) -> dict[str, np.ndarray]:
             'w': np.array(rates)}
 
 
-def rotorpy_flat(ref: ReferenceSample) -> dict[str, Any]:
-    """The reference as SE3Control's flat outputs (jerk and snap zero: it does not use them)."""
+def rotorpy_flat(ref: np.ndarray) -> dict[str, Any]:
+    """One REFERENCE record as SE3Control's flat outputs (jerk and snap zero: it does not use
+    them)."""
     zero = np.zeros(3)
-    return {'x': np.asarray(ref.position, dtype=float),
-            'x_dot': np.asarray(ref.velocity, dtype=float),
-            'x_ddot': np.asarray(ref.acceleration, dtype=float), 'x_dddot': zero,
-            'x_ddddot': zero, 'yaw': float(ref.yaw), 'yaw_dot': float(ref.yaw_rate),
-            'yaw_ddot': float(ref.yaw_acceleration)}
+    return {'x': ref['position'], 'x_dot': ref['velocity'], 'x_ddot': ref['acceleration'],
+            'x_dddot': zero, 'x_ddddot': zero, 'yaw': float(ref['yaw']),
+            'yaw_dot': float(ref['yaw_rate']), 'yaw_ddot': float(ref['yaw_acceleration'])}
 
 
 class Se3Adapter:
-    """RotorPy's SE3Control behind our controller interface, one vehicle at a time."""
+    """RotorPy's SE3Control behind our controller interface, one vehicle at a time.
+
+    SE3Control keeps no state between calls, so it needs no time step: every call is exact
+    whatever time passed since the previous one."""
 
     def __init__(self, name: str, law: Any, nominal: Airframe) -> None:
         self.name = name
         #: The real ``SE3Control`` instance (stateless between steps).
         self.law = law
-        self._alloc = allocation_matrix(nominal.mixer)
-        self._prop = nominal.propulsion
+        self._rotors = rotor_params(nominal.mixer, nominal.propulsion)[0]
+        self._mass = nominal.mass_kg
         self.reset(1)
 
     def reset(self, n: int) -> None:
         """SE3Control keeps no state; only the batch size matters."""
         self._n = n
 
-    def update(self, t: float, state: VehicleState, ref: ReferenceSample) -> ControlCommand:
-        """One control period; a vehicle with a non-finite state gets 0 V."""
-        n = state.position.shape[0]
-        voltage, speed = np.zeros((n, 4)), np.zeros((n, 4))
-        wrench, setpoint = np.full((n, 4), np.nan), np.full((n, 3), np.nan)
-        flat = rotorpy_flat(ref)
-        for i in range(n):
+    def restart(self, rows: np.ndarray) -> None:
+        """Nothing to restart: SE3Control keeps no state."""
+
+    def update(self, t: float, state: VehicleState, ref: np.ndarray,
+               active: np.ndarray) -> np.ndarray:
+        """One control step; a vehicle with a non-finite state, or not active, gets 0 V."""
+        out = records(COMMAND, self._n)
+        out['voltage'] = out['rotor_speed'] = 0.0
+        for i in range(self._n):
             s = rotorpy_state(state, i)
-            if not all(np.isfinite(v).all() for v in s.values()):
-                continue
-            out = self.law.update(t, s, flat)
-            moment = out['cmd_moment']
-            wrench[i] = out['cmd_thrust'], moment[1], moment[0], moment[2]
-            qx, qy, qz, qw = out['cmd_q']
-            setpoint[i] = euler_from_quat(qw, qx, qy, qz)
-            for k, lift in enumerate(self._alloc @ wrench[i]):
-                voltage[i, k], speed[i, k] = voltage_limiter(
-                    lift, self._prop.thrust_coefficient, self._prop.kv_rad_s_per_v,
-                    self._prop.voltage_max_v)
-        return ControlCommand(voltage, speed, wrench, setpoint, np.full((n, 6), np.nan))
+            if active[i] and all(np.isfinite(v).all() for v in s.values()):
+                self._vehicle(t, s, rotorpy_flat(ref[i]), out[i])
+        return out
+
+    def _vehicle(self, t: float, state: dict, flat: dict, out: np.ndarray) -> None:
+        """SE3Control's stages into one COMMAND record: the force F_des = m ẍ_cmd, its thrust
+        and attitude, its body-rate command and moment, then our allocation and limiter."""
+        cmd = self.law.update(t, state, flat)
+        moment = cmd['cmd_moment']
+        out['force'] = self._mass * cmd['cmd_acc']
+        out['thrust'] = cmd['cmd_thrust']
+        qx, qy, qz, qw = cmd['cmd_q']
+        out['attitude_setpoint'] = euler_from_quat(qw, qx, qy, qz)
+        out['body_rate'] = cmd['cmd_w']
+        out['torque'] = moment[1], moment[0], moment[2]  # (τ1 about y, τ2 about x, τ3)
+        rotors = allocation(self._rotors, float(out['thrust']), tuple(out['torque']))
+        motors = limiter(self._rotors, rotors.rotor_speed)
+        out['lift'], out['voltage'], out['rotor_speed'] = (rotors.lift, motors.voltage,
+                                                           motors.rotor_speed)
 
 
 def build_se3(cfg: Se3Config, nominal: Airframe) -> Se3Adapter:

@@ -1,32 +1,95 @@
-"""The control law of Section 2, one vehicle at a time, as numba kernels.
+"""The control law of Section 2 as stages, one vehicle at a time, as numba kernels.
 
-Channel order everywhere is (x, y, z, θ, φ, ψ). ``c`` is the packed controller row built by
-:mod:`quad_smc.controller`; its layout is the constants below.
+Each stage reads named records and returns a named record (a NamedTuple, or a
+:data:`quad_core.types.COMMAND` field set), so any prefix of the chain can be used alone:
+
+1. :func:`position_smc`, eq. (6), (7a)–(7c), (9), (11a)–(11c): state and reference → the
+   forces (Fx, Fy, Fz) in the world frame (:class:`PositionOut`);
+2. :func:`converter`, eq. (4) with (4c) as corrected in errata item 2: forces and ψ → thrust F and
+   attitude setpoint (φ_d, θ_d, ψ_d) (:class:`AttitudeSetpoint`);
+3. :func:`attitude_smc`, errata item 8's command filter, eq. (6), (7d)–(7f), (10), (11d)–(11f):
+   → torques (τ1, τ2, τ3) and the body-rate setpoint on the sliding surfaces
+   (:class:`AttitudeOut`);
+4. :func:`quad_core.mixer.allocation`, the inverse of eq. (2): → rotor lifts and speeds;
+5. :func:`quad_core.mixer.limiter`: → motor voltages.
+
+The parameters are one :data:`PARAMS` record; per-channel gains are indexed by the channel
+names :data:`X` … :data:`PSI` in the paper's order (x, y, z, θ, φ, ψ). Each vehicle's filters and
+integrals are one :data:`MEMORY` record, advanced over the time since its previous call
+(:func:`quad_core.jit.control_dt`).
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
 
-from quad_core.jit import finite_state, serial_and_parallel
-from quad_core.mixer import voltage_limiter
-from quad_core.rotation import wrap_angle
+from quad_core.jit import control_dt, finite_state, motors_off, serial_and_parallel
+from quad_core.mixer import allocation, limiter, write_rotors
+from quad_core.rotation import body_rates_from_euler, wrap_angle
+from quad_smc import differentiator
 from quad_smc.reaching import SUPER_TWISTING, sign, switching_term
 
-# Packed controller row: nominal model, λ, β, law shape, law, command filter, limits, allocation.
-MASS, GRAVITY, IX, IY, IZ, KX, KY, KZ = range(8)
-LAMBDA, BETA, SHAPE, LAW = 8, 14, 20, 26
-#: [A_d | B_d] row-major (6 entries), then ω_n² and 2ζω_n.
-FILTER = 27
-TILT_MAX, FZ_MIN, KF, KV, VMAX, DT = 35, 36, 37, 38, 39, 40
-#: The 4×4 inverse of eq. (2), row-major.
-ALLOC = 41
-SIZE = ALLOC + 16
-#: Filter state per vehicle: θ_c, θ̇_c, φ_c, φ̇_c, then a started flag.
-FILTER_STATE = 5
+F8 = np.float64
+#: The six channels, in the paper's order: λ1 … λ6 and β1 … β6 are ``lam[X]`` … ``lam[PSI]``.
+X, Y, Z, THETA, PHI, PSI = range(6)
+
+#: The law's parameters: the nominal model (hats in the paper), eq. (7) and (11), the command
+#: filter and the converter's guards.
+PARAMS = np.dtype([
+    ('mass', F8),  # m̂, kg
+    ('gravity', F8),  # g, m/s²
+    ('inertia', F8, 3),  # (Î_x, Î_y, Î_z), kg·m²
+    ('drag', F8, 3),  # (k̂_x, k̂_y, k̂_z), N·s/m
+    ('lam', F8, 6),  # λ of eq. (7) per channel, 1/s
+    ('beta', F8, 6),  # β of eq. (11) per channel: N for x, y, z; N·m for θ, φ, ψ
+    ('shape', F8, 6),  # the reaching law's Φ, k or α per channel (quad_smc.reaching)
+    ('law', np.int64),  # the reaching law, quad_smc.reaching.LAWS
+    ('filter_frequency', F8),  # ω_n of the command filter (errata item 8), rad/s
+    ('filter_damping', F8),  # ζ
+    ('tilt_max', F8),  # limit on θ_d and φ_d, rad
+    ('fz_min', F8),  # floor on Fz in eq. (4), N
+    ('max_step', F8),  # longest step integrated; longer is a gap (control_dt), s
+])
+
+#: One vehicle's state between calls.
+MEMORY = np.dtype([
+    ('t', F8),  # time of the previous call, s
+    ('started', np.bool_),
+    ('theta_c', F8), ('dtheta_c', F8),  # the command filter at t (errata item 8)
+    ('phi_c', F8), ('dphi_c', F8),
+    ('theta_d', F8), ('phi_d', F8),  # its inputs, held since t
+    ('integral', F8, 6),  # the super-twisting w per channel
+    ('surface', F8, 6),  # s per channel at t: what w integrates until the next call
+])
+
+
+class PositionOut(NamedTuple):
+    """The position stage: (Fx, Fy, Fz) of eq. (11a)–(11c) in N and (s_x, s_y, s_z)."""
+
+    force: tuple
+    surface: tuple
+
+
+class AttitudeSetpoint(NamedTuple):
+    """The converter: thrust F (4a), N; (φ_d, θ_d) of (4c), (4b) and ψ_d, rad."""
+
+    thrust: float
+    roll: float
+    pitch: float
+    yaw: float
+
+
+class AttitudeOut(NamedTuple):
+    """The attitude stage: (τ1, τ2, τ3) of eq. (11d)–(11f) in N·m, the body-rate setpoint
+    (p, q, r) in rad/s and (s_θ, s_φ, s_ψ)."""
+
+    torque: tuple
+    body_rate: tuple
+    surface: tuple
 
 
 @njit(cache=True)
@@ -36,124 +99,159 @@ def sliding_surface(e: float, de: float, lam: float) -> float:
 
 
 @njit(cache=True)
-def nominal_force(c: np.ndarray, axis: int, accel_d: float, de: float, vel: float) -> float:
+def nominal_force(p, axis: int, accel_d: float, de: float, vel: float) -> float:
     """Eq. (9a)–(9c): F̂ = m̂ (ẍ_d − λ ė) + k̂ ẋ, with g added on z."""
-    g = c[GRAVITY] if axis == 2 else 0.0
-    return c[MASS] * (g + accel_d - c[LAMBDA + axis] * de) + c[KX + axis] * vel
+    g = p.gravity if axis == Z else 0.0
+    return p.mass * (g + accel_d - p.lam[axis] * de) + p.drag[axis] * vel
 
 
 @njit(cache=True)
-def nominal_torque(c: np.ndarray, channel: int, accel_d: float, de: float,
-                   rates: np.ndarray) -> float:
-    """Eq. (10a)–(10c) for channel 3 (θ, τ1), 4 (φ, τ2) or 5 (ψ, τ3)."""
+def nominal_torque(p, channel: int, accel_d: float, de: float, rates) -> float:
+    """Eq. (10a)–(10c) for channel THETA (τ1), PHI (τ2) or PSI (τ3); rates are (φ̇, θ̇, ψ̇)."""
     dphi, dtheta, dpsi = rates[0], rates[1], rates[2]
-    ix, iy, iz = c[IX], c[IY], c[IZ]
-    lam = c[LAMBDA + channel]
-    if channel == 3:
-        return iy * (accel_d - lam * de) + (ix - iz) * dphi * dpsi
-    if channel == 4:
-        return ix * (accel_d - lam * de) + (iz - iy) * dtheta * dpsi
-    return iz * (accel_d - lam * de) + (iy - ix) * dphi * dtheta
+    ix, iy, iz = p.inertia[0], p.inertia[1], p.inertia[2]
+    lam = p.lam[channel]
+    if channel == THETA:
+        return iy * (accel_d - lam * de) + (ix - iz) * dphi * dpsi  # (10a)
+    if channel == PHI:
+        return ix * (accel_d - lam * de) + (iz - iy) * dtheta * dpsi  # (10b)
+    return iz * (accel_d - lam * de) + (iy - ix) * dphi * dtheta  # (10c)
 
 
 @njit(cache=True)
-def coordinate_converter(c: np.ndarray, fx: float, fy: float, fz: float, psi: float) -> tuple:
+def switch(p, mem, channel: int, s: float, dt: float) -> float:
+    """Eq. (11)'s switching term u_sw for one channel, F = F̂ − u_sw. The super-twisting
+    integral first advances over dt with the sign held since the previous call (exact for
+    ẇ = β sign(s) with s sampled and held), then s is kept for the next call."""
+    if p.law == SUPER_TWISTING:
+        mem.integral[channel] += p.beta[channel] * sign(mem.surface[channel]) * dt
+    mem.surface[channel] = s
+    return switching_term(s, p.beta[channel], p.law, p.shape[channel], mem.integral[channel])
+
+
+@njit(cache=True)
+def _position_axis(p, mem, a: int, pos, vel, ref, dt: float) -> tuple:
+    """Errors (6), surface (7a)–(7c) and force (11a)–(11c) on axis a: (F, s)."""
+    e, de = pos[a] - ref.position[a], vel[a] - ref.velocity[a]
+    s = sliding_surface(e, de, p.lam[a])
+    return nominal_force(p, a, ref.acceleration[a], de, vel[a]) - switch(p, mem, a, s, dt), s
+
+
+@njit(cache=True)
+def position_smc(p, mem, pos, vel, ref, dt: float) -> PositionOut:
+    """The position stage: eq. (6), (7a)–(7c), (9a)–(9c) and (11a)–(11c) per world axis."""
+    fx, sx = _position_axis(p, mem, X, pos, vel, ref, dt)
+    fy, sy = _position_axis(p, mem, Y, pos, vel, ref, dt)
+    fz, sz = _position_axis(p, mem, Z, pos, vel, ref, dt)
+    return PositionOut((fx, fy, fz), (sx, sy, sz))
+
+
+@njit(cache=True)
+def converter(p, force: tuple, psi: float, yaw_d: float) -> AttitudeSetpoint:
     """Eq. (4), with (4c) as corrected in errata item 2: (F, θ_d, φ_d) from (Fx, Fy, Fz).
 
     ψ is the measured yaw. Fz is held above a floor so that the vehicle never asks for a zero
     or downward vertical force, and θ_d, φ_d are limited to the tilt limit.
     """
-    fz = max(fz, c[FZ_MIN])
+    fx, fy, fz = force[0], force[1], max(force[2], p.fz_min)
     theta = math.atan((fx * math.cos(psi) + fy * math.sin(psi)) / fz)  # (4b)
-    theta = min(max(theta, -c[TILT_MAX]), c[TILT_MAX])
+    theta = min(max(theta, -p.tilt_max), p.tilt_max)
     phi = math.atan(math.cos(theta) * (fx * math.sin(psi) - fy * math.cos(psi)) / fz)  # (4c)
-    phi = min(max(phi, -c[TILT_MAX]), c[TILT_MAX])
-    return fz / (math.cos(theta) * math.cos(phi)), theta, phi  # (4a)
+    phi = min(max(phi, -p.tilt_max), p.tilt_max)
+    return AttitudeSetpoint(fz / (math.cos(theta) * math.cos(phi)), phi, theta, yaw_d)  # (4a)
 
 
 @njit(cache=True)
-def command_filter_step(c: np.ndarray, f: np.ndarray, j: int, target: float) -> tuple:
-    """Errata item 8: (θ_c, θ̇_c, θ̈_c) now, then advance the filter by one control period."""
-    if f[4] == 0.0:
-        f[j], f[j + 1] = target, 0.0
-    pos, vel = f[j], f[j + 1]
-    acc = c[FILTER + 6] * (target - pos) - c[FILTER + 7] * vel
-    f[j] = c[FILTER] * pos + c[FILTER + 1] * vel + c[FILTER + 2] * target
-    f[j + 1] = c[FILTER + 3] * pos + c[FILTER + 4] * vel + c[FILTER + 5] * target
-    return pos, vel, acc
+def command_filter(p, mem, sp: AttitudeSetpoint, dt: float, restart: bool,
+                   phi: tuple) -> tuple:
+    """Errata item 8: (θ_c, θ̇_c, θ̈_c) and (φ_c, φ̇_c, φ̈_c) now. The filter advances over dt
+    with the previous θ_d, φ_d held (Φ = Φ(dt)); a restart puts it at rest on the new ones."""
+    if restart:
+        mem.theta_c, mem.dtheta_c, mem.phi_c, mem.dphi_c = sp.pitch, 0.0, sp.roll, 0.0
+    elif dt > 0.0:
+        mem.theta_c, mem.dtheta_c = differentiator.advance(phi, mem.theta_c, mem.dtheta_c,
+                                                           mem.theta_d)
+        mem.phi_c, mem.dphi_c = differentiator.advance(phi, mem.phi_c, mem.dphi_c, mem.phi_d)
+    mem.theta_d, mem.phi_d = sp.pitch, sp.roll
+    wn, zeta = p.filter_frequency, p.filter_damping
+    return (differentiator.output(wn, zeta, mem.theta_c, mem.dtheta_c, sp.pitch),
+            differentiator.output(wn, zeta, mem.phi_c, mem.dphi_c, sp.roll))
 
 
 @njit(cache=True)
-def _switch(c: np.ndarray, channel: int, s: float, integral: np.ndarray) -> float:
-    """Eq. (11)'s switching term for one channel, advancing the super-twisting integral."""
-    law = int(c[LAW])
-    u = switching_term(s, c[BETA + channel], law, c[SHAPE + channel], integral[channel])
-    if law == SUPER_TWISTING:
-        integral[channel] += c[BETA + channel] * sign(s) * c[DT]
-    return u
+def attitude_smc(p, mem, euler, rates, sp: AttitudeSetpoint, ref, dt: float, restart: bool,
+                 phi: tuple) -> AttitudeOut:
+    """The filtered commands (errata item 8), errors (6) with e7, e8 on θ and e9, e10 on φ
+    (errata item 3) and e11 wrapped to (−π, π], surfaces (7d)–(7f), torques (10) and
+    (11d)–(11f). The body-rate setpoint is the rate that puts each surface at zero,
+    θ̇ = θ̇_c − λ4 e7 (and so on), in body axes."""
+    theta, roll = command_filter(p, mem, sp, dt, restart, phi)
+    e_theta, e_phi = euler[1] - theta.value, euler[0] - roll.value
+    e_psi = wrap_angle(euler[2] - sp.yaw)
+    t1, s_theta = _attitude_channel(p, mem, THETA, e_theta, rates[1] - theta.rate,
+                                    theta.acceleration, rates, dt)
+    t2, s_phi = _attitude_channel(p, mem, PHI, e_phi, rates[0] - roll.rate, roll.acceleration,
+                                  rates, dt)
+    t3, s_psi = _attitude_channel(p, mem, PSI, e_psi, rates[2] - ref.yaw_rate,
+                                  ref.yaw_acceleration, rates, dt)
+    rate_sp = body_rates_from_euler(euler[0], euler[1], roll.rate - p.lam[PHI] * e_phi,
+                                    theta.rate - p.lam[THETA] * e_theta,
+                                    ref.yaw_rate - p.lam[PSI] * e_psi)
+    return AttitudeOut((t1, t2, t3), rate_sp, (s_theta, s_phi, s_psi))
 
 
 @njit(cache=True)
-def _position_channel(c: np.ndarray, a: int, pos: np.ndarray, vel: np.ndarray, ref: np.ndarray,
-                      s: np.ndarray, integral: np.ndarray) -> float:
-    """Errors (6), surface (7a)–(7c) into s[a], and the force (11a)–(11c) on axis a."""
-    e, de = pos[a] - ref[a], vel[a] - ref[3 + a]
-    s[a] = sliding_surface(e, de, c[LAMBDA + a])
-    return nominal_force(c, a, ref[6 + a], de, vel[a]) - _switch(c, a, s[a], integral)
+def _attitude_channel(p, mem, ch: int, e: float, de: float, accel_d: float, rates,
+                      dt: float) -> tuple:
+    """Surface (7d)–(7f) and torque (10), (11d)–(11f) of one attitude channel: (τ, s)."""
+    s = sliding_surface(e, de, p.lam[ch])
+    return nominal_torque(p, ch, accel_d, de, rates) - switch(p, mem, ch, s, dt), s
 
 
 @njit(cache=True)
-def control_step(c: np.ndarray, pos: np.ndarray, vel: np.ndarray, euler: np.ndarray,
-                 rates: np.ndarray, ref: np.ndarray, filt: np.ndarray, integral: np.ndarray,
-                 out: np.ndarray) -> None:
-    """One vehicle: eq. (6)–(11), (4) and the inverse of (2); a non-finite state gives 0 V.
+def control_step(p, rotors, t: float, pos, vel, euler, rates, ref, mem, out,
+                 dt0: float, phi0: tuple) -> None:
+    """One vehicle at time t through the five stages into its COMMAND record ``out``.
 
-    ``ref`` is (x_d, ẋ_d, ẍ_d, ψ_d, ψ̇_d, ψ̈_d) as 12 values. ``out`` receives
-    voltage (4), rotor speed (4), wrench (F, τ1, τ2, τ3), attitude setpoint (φ_d, θ_d, ψ_d) and
-    the six sliding surfaces: 21 values.
+    A non-finite state stops the motors and leaves the memory untouched, so one bad sample
+    does not poison the commands that follow it. ``phi0`` is Φ(``dt0``), shared by the vehicles
+    of a batch whose step is ``dt0``.
     """
     if not finite_state(pos, vel, euler, rates):
-        # Motors off, and the filters and integrals untouched so one bad sample does not
-        # poison the commands that follow it.
-        out[:8] = 0.0
-        out[8:] = np.nan
+        motors_off(out)
         return
-    s = out[15:21]
-    fx = _position_channel(c, 0, pos, vel, ref, s, integral)
-    fy = _position_channel(c, 1, pos, vel, ref, s, integral)
-    fz = _position_channel(c, 2, pos, vel, ref, s, integral)
-    thrust, theta_d, phi_d = coordinate_converter(c, fx, fy, fz, euler[2])
-    theta_c, dtheta_c, ddtheta_c = command_filter_step(c, filt, 0, theta_d)
-    phi_c, dphi_c, ddphi_c = command_filter_step(c, filt, 2, phi_d)
-    filt[4] = 1.0
-    # Attitude errors (6): e7, e8 on θ; e9, e10 on φ (errata item 3); e11 wrapped to (−π, π].
-    errors = ((euler[1] - theta_c, rates[1] - dtheta_c, ddtheta_c),
-              (euler[0] - phi_c, rates[0] - dphi_c, ddphi_c),
-              (wrap_angle(euler[2] - ref[9]), rates[2] - ref[10], ref[11]))
-    wrench = out[8:12]
-    wrench[0] = thrust
-    for k in range(3):  # surfaces (7d)–(7f), torques (10) and (11d)–(11f)
-        ch = 3 + k
-        e, de, acc_d = errors[k]
-        s[ch] = sliding_surface(e, de, c[LAMBDA + ch])
-        wrench[1 + k] = nominal_torque(c, ch, acc_d, de, rates) - _switch(c, ch, s[ch], integral)
-    for i in range(4):  # the signal distributor, inverse of eq. (2), and the voltage limiter
-        lift = 0.0
-        for r in range(4):
-            lift += c[ALLOC + 4 * i + r] * wrench[r]
-        out[i], out[4 + i] = voltage_limiter(lift, c[KF], c[KV], c[VMAX])
-    out[12], out[13], out[14] = phi_c, theta_c, ref[9]
+    dt, restart = control_dt(mem.t, mem.started, t, p.max_step)
+    if not mem.started:
+        mem.integral[:] = 0.0
+        mem.surface[:] = 0.0
+    phi = phi0 if dt == dt0 else differentiator.transition(p.filter_frequency,
+                                                           p.filter_damping, dt)
+    forces = position_smc(p, mem, pos, vel, ref, dt)
+    sp = converter(p, forces.force, euler[2], ref.yaw)
+    att = attitude_smc(p, mem, euler, rates, sp, ref, dt, restart, phi)
+    rot = allocation(rotors, sp.thrust, att.torque)
+    write_rotors(out, rot, limiter(rotors, rot.rotor_speed))
+    for a in range(3):
+        out.force[a], out.position_surface[a] = forces.force[a], forces.surface[a]
+        out.torque[a], out.body_rate[a] = att.torque[a], att.body_rate[a]
+        out.attitude_surface[a] = att.surface[a]
+    out.thrust = sp.thrust
+    out.attitude_setpoint[0], out.attitude_setpoint[1], out.attitude_setpoint[2] = (
+        sp.roll, sp.pitch, sp.yaw)
+    mem.t, mem.started = max(mem.t, t) if mem.started else t, True
 
 
-def _control_batch(c: np.ndarray, pos: np.ndarray, vel: np.ndarray, euler: np.ndarray,
-                   rates: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray,
-                   ref_acc: np.ndarray, yaw: float, yaw_rate: float, yaw_acc: float,
-                   filt: np.ndarray, integral: np.ndarray, out: np.ndarray) -> None:
-    ref = np.empty(12)
-    ref[0:3], ref[3:6], ref[6:9] = ref_pos, ref_vel, ref_acc
-    ref[9], ref[10], ref[11] = yaw, yaw_rate, yaw_acc
+def _control_batch(p, rotors, t: float, pos, vel, euler, rates, ref, active, mem, out) -> None:
+    """Every vehicle of a batch; inactive ones (motors off by the flight manager) keep their
+    memory."""
+    dt0, _ = control_dt(mem[0].t, mem[0].started, t, p[0].max_step)
+    phi0 = differentiator.transition(p[0].filter_frequency, p[0].filter_damping, dt0)
     for i in prange(pos.shape[0]):
-        control_step(c, pos[i], vel[i], euler[i], rates[i], ref, filt[i], integral[i], out[i])
+        if active[i]:  # records are taken inside the loop: numba's parfors copy them wrongly
+            control_step(p[0], rotors[0], t, pos[i], vel[i], euler[i], rates[i], ref[i], mem[i],
+                         out[i], dt0, phi0)
+        else:
+            motors_off(out[i])
 
 
 control_serial, control_parallel = serial_and_parallel(_control_batch)

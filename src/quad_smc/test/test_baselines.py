@@ -17,7 +17,7 @@ from quad_core.types import ReferenceSample, VehicleState
 from quad_sim.disturbance import Impulse
 from quad_sim.scenario import TrueParams
 from quad_sim.sensors import Sensing
-from quad_smc import pid, se3
+from quad_smc import se3
 from quad_smc.controller import SmcPreset
 from quad_smc.controllers import KINDS, load_controller
 from quad_smc.trajectory import HelixConfig, HoverConfig
@@ -61,6 +61,12 @@ def reference(position=(0.0, 0.0, 1.0), velocity=(0.0,) * 3, acceleration=(0.0,)
                            np.array(yaw_rate), np.array(0.0))
 
 
+def update(ctrl, t: float, state: VehicleState, ref: ReferenceSample) -> np.ndarray:
+    """One step of every vehicle on the same reference, motors on: (N,) COMMAND records."""
+    n = state.position.shape[0]
+    return ctrl.update(t, state, ref.records(n), np.ones(n, bool))
+
+
 # --- controller files ----------------------------------------------------------------------------
 
 def test_every_controller_file_loads_as_its_type():
@@ -87,14 +93,21 @@ def test_prepare_builds_any_type_behind_the_interface(name):
     controller = setup.controller
     controller.reset(2)
     z = np.zeros((2, 3))
-    cmd = controller.update(0.0, VehicleState(z + [0.0, 0.0, 1.0], z, z, z), reference())
-    assert cmd.voltage.shape == (2, 4) and np.all(np.isfinite(cmd.voltage))
+    cmd = update(controller, 0.0, VehicleState(z + [0.0, 0.0, 1.0], z, z, z), reference())
+    assert cmd['voltage'].shape == (2, 4) and np.all(np.isfinite(cmd['voltage']))
     hover_v = np.sqrt(PELICAN.mass_kg * PELICAN.gravity_m_s2 / 4
                       / PELICAN.propulsion.thrust_coefficient) / PELICAN.propulsion.kv_rad_s_per_v
-    np.testing.assert_allclose(cmd.voltage, hover_v, rtol=1e-6)
+    np.testing.assert_allclose(cmd['voltage'], hover_v, rtol=1e-6)
+    # Every stage's output is named the same for every type; only the SMC has surfaces.
+    weight = PELICAN.mass_kg * PELICAN.gravity_m_s2
+    np.testing.assert_allclose(cmd['thrust'], weight, rtol=1e-6)
+    np.testing.assert_allclose(cmd['force'], [[0.0, 0.0, weight]] * 2, atol=1e-6 * weight)
+    np.testing.assert_allclose(cmd['torque'], 0.0, atol=1e-9)
+    np.testing.assert_allclose(cmd['body_rate'], 0.0, atol=1e-9)
     is_smc = name.startswith('paper')
     assert hasattr(controller, 'gain_check') == is_smc
-    assert np.isnan(cmd.surface).all() != is_smc
+    for field in ('position_surface', 'attitude_surface'):
+        assert np.isnan(cmd[field]).all() != is_smc
 
 
 # --- the cascaded PID ----------------------------------------------------------------------------
@@ -127,37 +140,37 @@ def test_pid_batch_rows_are_independent():
     batch = VehicleState(*(np.vstack([getattr(s, f.name) for s in states])
                            for f in dataclasses.fields(VehicleState)))
     ctrl.reset(3)
-    for _ in range(3):
-        together = ctrl.update(0.0, batch, reference())
+    for k in range(3):
+        together = update(ctrl, k * 0.002, batch, reference())
     for i, s in enumerate(states):
         ctrl.reset(1)
-        for _ in range(3):
-            alone = ctrl.update(0.0, s, reference())
-        np.testing.assert_allclose(together.voltage[i], alone.voltage[0], rtol=1e-12)
+        for k in range(3):
+            alone = update(ctrl, k * 0.002, s, reference())
+        np.testing.assert_allclose(together['voltage'][i], alone['voltage'][0], rtol=1e-12)
 
 
 def test_pid_anti_windup_holds_the_integrals_while_saturated():
     ctrl = prepare(hover_scenario('pelican_pid')).controller
     ctrl.reset(1)
     far = one_state([10.0, 0.0, 1.0], [0.0] * 3, [0.0] * 3, [0.0] * 3)
-    for _ in range(500):  # 1 s asking for far more tilt than the 0.6 rad limit
-        ctrl.update(0.0, far, reference())
-    np.testing.assert_array_equal(ctrl._state[0, pid.VEL_INT:pid.VEL_INT + 3], 0.0)
+    for k in range(500):  # 1 s asking for far more tilt than the 0.6 rad limit
+        update(ctrl, k * 0.002, far, reference())
+    np.testing.assert_array_equal(ctrl.memory['velocity_integral'][0], 0.0)
     spin = one_state([0.0, 0.0, 1.0], [0.0] * 3, [0.0] * 3, [0.0, 0.0, 3.0])
-    for _ in range(2000):
-        ctrl.update(0.0, spin, reference())
+    for k in range(500, 2500):
+        update(ctrl, k * 0.002, spin, reference())
     limit = load_controller(CONFIG / 'controllers' / 'pelican_pid.yaml').rate_integral_max_rad_s2
-    assert np.all(np.abs(ctrl._state[0, pid.RATE_INT:pid.RATE_INT + 3]) <= np.array(limit))
+    assert np.all(np.abs(ctrl.memory['rate_integral'][0]) <= np.array(limit))
 
 
 def test_pid_non_finite_state_gives_zero_volts_and_keeps_its_state():
     ctrl = prepare(hover_scenario('pelican_pid')).controller
     ctrl.reset(1)
-    ctrl.update(0.0, one_state([0.1, 0, 1], [0.1, 0, 0], [0] * 3, [0] * 3), reference())
-    before = ctrl._state.copy()
-    cmd = ctrl.update(0.0, one_state([np.nan, 0, 1], [0] * 3, [0] * 3, [0] * 3), reference())
-    np.testing.assert_array_equal(cmd.voltage, 0.0)
-    np.testing.assert_array_equal(ctrl._state, before)
+    update(ctrl, 0.0, one_state([0.1, 0, 1], [0.1, 0, 0], [0] * 3, [0] * 3), reference())
+    before = ctrl.memory.copy()
+    cmd = update(ctrl, 0.002, one_state([np.nan, 0, 1], [0] * 3, [0] * 3, [0] * 3), reference())
+    np.testing.assert_array_equal(cmd['voltage'], 0.0)
+    np.testing.assert_array_equal(ctrl.memory, before)
 
 
 # --- RotorPy's SE3Control ------------------------------------------------------------------------
@@ -170,7 +183,7 @@ def test_se3_adapter_matches_rotorpy_for_a_given_state():
     euler, euler_rate = np.array([0.01, -0.008, 0.31]), np.array([0.02, -0.03, 0.05])
     pos, vel = np.array([0.02, -0.01, 1.03]), np.array([0.05, 0.02, -0.04])
     ref = reference((0.0, 0.0, 1.0), (0.1, 0.0, 0.0), (0.0, 0.2, 0.0), yaw=0.3, yaw_rate=0.1)
-    cmd = ours.update(0.0, one_state(pos, vel, euler, euler_rate), ref)
+    cmd = update(ours, 0.0, one_state(pos, vel, euler, euler_rate), ref)[0]
     w, x, y, z = quat_from_euler(*euler)
     state = {'x': pos, 'v': vel, 'q': np.array([x, y, z, w]),
              'w': np.array(body_rates_from_euler(*euler[:2], *euler_rate))}
@@ -179,10 +192,13 @@ def test_se3_adapter_matches_rotorpy_for_a_given_state():
     # RotorPy's own position gains are its constructor's; the config holds those defaults.
     out = theirs.update(0.0, state, flat)
     moment = out['cmd_moment']
-    np.testing.assert_allclose(cmd.wrench[0], [out['cmd_thrust'], moment[1], moment[0],
-                                               moment[2]], rtol=1e-12, atol=1e-12)
-    assert np.all((cmd.voltage[0] > 0.0) & (cmd.voltage[0] < PELICAN.propulsion.voltage_max_v))
-    np.testing.assert_allclose(cmd.rotor_speed[0], out['cmd_motor_speeds'], rtol=1e-9)
+    assert cmd['thrust'] == pytest.approx(out['cmd_thrust'], rel=1e-12)
+    np.testing.assert_allclose(cmd['torque'], [moment[1], moment[0], moment[2]], rtol=1e-12,
+                               atol=1e-12)
+    np.testing.assert_allclose(cmd['force'], PELICAN.mass_kg * out['cmd_acc'], rtol=1e-12)
+    np.testing.assert_allclose(cmd['body_rate'], out['cmd_w'], rtol=1e-12)
+    assert np.all((cmd['voltage'] > 0.0) & (cmd['voltage'] < PELICAN.propulsion.voltage_max_v))
+    np.testing.assert_allclose(cmd['rotor_speed'], out['cmd_motor_speeds'], rtol=1e-9)
 
 
 def test_se3_rejects_the_impulse_on_the_plant():

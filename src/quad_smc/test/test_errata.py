@@ -16,15 +16,16 @@ import yaml
 
 from quad_core.airframe import Airframe, Propulsion, load_airframe
 from quad_core.config import ConfigError
-from quad_core.mixer import allocation_matrix, plus_layout
+from quad_core.mixer import allocation_matrix, plus_layout, rotor_params
 from quad_core.rotation import body_rates_from_euler, quat_from_euler
+from quad_core.types import COMMAND, ReferenceSample
 from quad_sim import params
 from quad_sim.disturbance import schedule
 from quad_sim.plant import Plant
 from quad_sim.scenario import TrueParams
 from quad_smc import smc
-from quad_smc.controller import SmcPreset, load_preset, pack_row
-from quad_smc.differentiator import command_filter, expm
+from quad_smc.controller import SmcPreset, load_preset, pack_params
+from quad_smc.differentiator import transition
 from quad_smc.gains import CHANNELS, SynthesisBounds, Uncertainty, switching_gain_bounds
 from quad_smc.reaching import LAWS, switching_term
 from quad_tools.runner import prepare, simulate
@@ -51,8 +52,31 @@ def small_preset(**changes) -> SmcPreset:
 
 
 def packed(preset: SmcPreset | None = None, frame: Airframe | None = None) -> np.ndarray:
+    """The PARAMS record the SMC's stages read."""
     preset = preset or small_preset()
-    return pack_row(preset, frame or table1(), np.asarray(preset.beta), 500.0)
+    return pack_params(preset, frame or table1(), np.asarray(preset.beta), 0.05)[0]
+
+
+def rotors(frame: Airframe | None = None) -> np.ndarray:
+    """The ROTORS record of the allocation and the limiter."""
+    frame = frame or table1()
+    return rotor_params(frame.mixer, frame.propulsion)[0]
+
+
+def reference(position=(0.0, 0.0, 1.0), yaw: float = 0.0, yaw_rate: float = 0.0) -> np.ndarray:
+    """One hover REFERENCE record."""
+    zero = np.zeros(3)
+    return ReferenceSample(np.array(position, dtype=float), zero, zero, np.array(yaw),
+                           np.array(yaw_rate), np.array(0.0)).records(1)[0]
+
+
+def control_step(c, t: float, pos, vel, euler, rates, ref, mem) -> np.ndarray:
+    """The five stages of one vehicle at t, from its MEMORY record ``mem``; its COMMAND."""
+    out = np.empty(1, COMMAND)
+    smc.control_step(c, rotors(), t, *(np.asarray(v, dtype=float) for v in (pos, vel, euler,
+                                                                            rates)),
+                     ref, mem, out[0], -1.0, (1.0, 0.0, 0.0, 1.0))
+    return out[0]
 
 
 # --- item 1: the mixer of eq. (2) ----------------------------------------------------------------
@@ -103,9 +127,8 @@ def test_item1_corrected_mixer_is_invertible_and_allocation_inverts_it():
     np.testing.assert_allclose(alloc @ frame.mixer, np.eye(4), atol=1e-12)
     np.testing.assert_allclose(frame.mixer @ alloc, np.eye(4), atol=1e-12)
     assert np.linalg.cond(frame.mixer) < 1e3
-    # The controller's packed allocation is that inverse.
-    np.testing.assert_allclose(packed()[smc.ALLOC:smc.ALLOC + 16].reshape(4, 4), alloc,
-                               atol=1e-15)
+    # The allocation stage's matrix is that inverse.
+    np.testing.assert_allclose(rotors()['allocation'], alloc, atol=1e-15)
 
 
 def test_item1_printed_row_gives_a_roll_torque_without_a_lever_arm():
@@ -139,11 +162,12 @@ def test_item2_coordinate_converter_inverts_eq_3():
         theta, phi = rng.uniform(-1.0, 1.0, 2)
         psi = rng.uniform(-PI, PI)
         fx, fy, fz = eq3(F, theta, phi, psi)
-        assert fz > c[smc.FZ_MIN]  # the floor does not act
-        thrust, theta_d, phi_d = smc.coordinate_converter(c, fx, fy, fz, psi)
-        assert thrust == pytest.approx(F, rel=1e-9)
-        assert theta_d == pytest.approx(theta, abs=1e-9)
-        assert phi_d == pytest.approx(phi, abs=1e-9)
+        assert fz > c['fz_min']  # the floor does not act
+        sp = smc.converter(c, (fx, fy, fz), psi, 0.3)
+        assert sp.thrust == pytest.approx(F, rel=1e-9)  # (4a)
+        assert sp.pitch == pytest.approx(theta, abs=1e-9)  # (4b)
+        assert sp.roll == pytest.approx(phi, abs=1e-9)  # (4c)
+        assert sp.yaw == 0.3
 
 
 def test_item2_printed_4c_does_not_recover_phi():
@@ -175,38 +199,36 @@ def test_item2_fx_cos_plus_fy_sin_confirms_4b():
 def test_item2_converter_uses_the_measured_yaw():
     c = wide_row()
     fx, fy, fz = eq3(20.0, 0.2, -0.3, 1.0)
-    right = smc.coordinate_converter(c, fx, fy, fz, 1.0)
-    wrong = smc.coordinate_converter(c, fx, fy, fz, 0.0)
-    assert right[1:] == pytest.approx((0.2, -0.3), abs=1e-12)
-    assert abs(wrong[1] - 0.2) > 0.05
+    right = smc.converter(c, (fx, fy, fz), 1.0, 0.0)
+    wrong = smc.converter(c, (fx, fy, fz), 0.0, 0.0)
+    assert (right.pitch, right.roll) == pytest.approx((0.2, -0.3), abs=1e-12)
+    assert abs(wrong.pitch - 0.2) > 0.05
 
 
 # --- item 3: e10 = φ̇ − φ̇_d ----------------------------------------------------------------------
 
 def one_step(c: np.ndarray, euler, rates, yaw_rate_d: float, filt) -> np.ndarray:
-    """control_step with the filter already started at ``filt`` = (θ_c, θ̇_c, φ_c, φ̇_c)."""
-    ref = np.zeros(12)
-    ref[0:3] = (0.0, 0.0, 1.0)
-    ref[9], ref[10] = 0.4, yaw_rate_d
-    f = np.array([*filt, 1.0])
-    out = np.zeros(21)
-    smc.control_step(c, np.array([0.01, -0.02, 1.03]), np.array([0.05, 0.02, -0.01]),
-                     np.asarray(euler, dtype=float), np.asarray(rates, dtype=float), ref, f,
-                     np.zeros(6), out)
-    return out[15:21]
+    """The attitude surfaces (s_θ, s_φ, s_ψ) with the filter already started at ``filt`` =
+    (θ_c, θ̇_c, φ_c, φ̇_c), at the time of its previous call (so it does not advance)."""
+    mem = np.zeros(1, smc.MEMORY)[0]
+    mem['theta_c'], mem['dtheta_c'], mem['phi_c'], mem['dphi_c'] = filt
+    mem['t'], mem['started'] = 1.0, True
+    out = control_step(c, 1.0, [0.01, -0.02, 1.03], [0.05, 0.02, -0.01], euler, rates,
+                       reference(yaw=0.4, yaw_rate=yaw_rate_d), mem)
+    return out['attitude_surface']
 
 
 def test_item3_phi_surface_uses_the_roll_rate_and_the_filtered_roll_rate():
     c = packed()
-    lam_theta, lam_phi, lam_psi = c[smc.LAMBDA + 3:smc.LAMBDA + 6]
+    lam_theta, lam_phi, lam_psi = c['lam'][[smc.THETA, smc.PHI, smc.PSI]]
     euler, rates = (0.05, -0.03, 0.45), (0.2, -0.1, 0.3)
     filt = (0.01, 0.04, -0.02, 0.07)
-    s = one_step(c, euler, rates, 0.9, filt)
-    assert s[4] == pytest.approx((rates[0] - filt[3]) + lam_phi * (euler[0] - filt[2]),
-                                 rel=1e-12)
-    assert s[3] == pytest.approx((rates[1] - filt[1]) + lam_theta * (euler[1] - filt[0]),
-                                 rel=1e-12)
-    assert s[5] == pytest.approx((rates[2] - 0.9) + lam_psi * (euler[2] - 0.4), rel=1e-12)
+    s_theta, s_phi, s_psi = one_step(c, euler, rates, 0.9, filt)
+    assert s_phi == pytest.approx((rates[0] - filt[3]) + lam_phi * (euler[0] - filt[2]),
+                                  rel=1e-12)
+    assert s_theta == pytest.approx((rates[1] - filt[1]) + lam_theta * (euler[1] - filt[0]),
+                                    rel=1e-12)
+    assert s_psi == pytest.approx((rates[2] - 0.9) + lam_psi * (euler[2] - 0.4), rel=1e-12)
 
 
 def test_item3_phi_surface_ignores_the_yaw_rate_reference():
@@ -214,17 +236,17 @@ def test_item3_phi_surface_ignores_the_yaw_rate_reference():
     euler, rates, filt = (0.05, -0.03, 0.45), (0.2, -0.1, 0.3), (0.01, 0.04, -0.02, 0.07)
     base = one_step(c, euler, rates, 0.0, filt)
     with_yaw_rate = one_step(c, euler, rates, 1.5, filt)
-    assert with_yaw_rate[4] == base[4]
-    assert with_yaw_rate[5] == pytest.approx(base[5] - 1.5, rel=1e-12)
+    assert with_yaw_rate[1] == base[1]  # s_φ
+    assert with_yaw_rate[2] == pytest.approx(base[2] - 1.5, rel=1e-12)  # s_ψ
 
 
 def test_item3_phi_surface_moves_with_roll_rate_and_filter_rate():
     c = packed()
     euler, rates, filt = (0.05, -0.03, 0.45), [0.2, -0.1, 0.3], [0.01, 0.04, -0.02, 0.07]
-    base = one_step(c, euler, rates, 0.5, filt)[4]
-    faster = one_step(c, euler, [rates[0] + 0.25, *rates[1:]], 0.5, filt)[4]
+    base = one_step(c, euler, rates, 0.5, filt)[1]  # s_φ
+    faster = one_step(c, euler, [rates[0] + 0.25, *rates[1:]], 0.5, filt)[1]
     assert faster - base == pytest.approx(0.25, rel=1e-9)
-    filt_rate = one_step(c, euler, rates, 0.5, [*filt[:3], filt[3] + 0.25])[4]
+    filt_rate = one_step(c, euler, rates, 0.5, [*filt[:3], filt[3] + 0.25])[1]
     assert filt_rate - base == pytest.approx(-0.25, rel=1e-9)
 
 
@@ -483,21 +505,21 @@ def test_item7_every_documented_law_is_selectable():
     assert set(LAWS) == {'sign', 'sat', 'tanh', 'proportional', 'super_twisting'}
     for law in LAWS:
         preset = small_preset(reaching_law=law, law_shape=(0.1,) * 6)
-        assert packed(preset)[smc.LAW] == LAWS[law]
+        assert packed(preset)['law'] == LAWS[law]
 
 
 def test_item7_super_twisting_integrates_beta_sign_s():
     preset = small_preset(reaching_law='super_twisting', law_shape=(0.2,) * 6,
                           beta=(0.1, 0.2, 0.3, 0.4, 0.5, 0.6))
-    c = packed(preset)
-    ref = np.zeros(12)
-    ref[0:3] = (0.0, 0.0, 1.0)
-    integral, out = np.zeros(6), np.zeros(21)
+    c, mem = packed(preset), np.zeros(1, smc.MEMORY)[0]
     pos, vel = np.array([0.1, -0.2, 1.3]), np.array([0.0, 0.1, 0.0])
     euler, rates = np.array([0.02, -0.01, 0.1]), np.array([0.01, 0.02, -0.03])
-    smc.control_step(c, pos, vel, euler, rates, ref, np.zeros(5), integral, out)
-    s = out[15:21]
-    np.testing.assert_allclose(integral, np.asarray(preset.beta) * np.sign(s) / 500.0,
+    first = control_step(c, 0.0, pos, vel, euler, rates, reference(), mem)
+    np.testing.assert_array_equal(mem['integral'], 0.0)  # nothing has passed yet
+    s = np.concatenate([first['position_surface'], first['attitude_surface']])
+    # ẇ = β sign(s): over the 3 ms to the next call, with s held.
+    control_step(c, 0.003, pos, vel, euler, rates, reference(), mem)
+    np.testing.assert_allclose(mem['integral'], np.asarray(preset.beta) * np.sign(s) * 0.003,
                                rtol=1e-12)
 
 
@@ -541,19 +563,37 @@ def test_item7_proportional_reaches_faster_than_sign_with_the_same_beta(tmp_path
 WN, ZETA, DT = 8.0, 1.0, 0.002
 
 
-def filter_row(wn: float = WN, zeta: float = ZETA, dt: float = DT) -> np.ndarray:
+def filter_row(wn: float = WN, zeta: float = ZETA) -> np.ndarray:
     preset = small_preset(command_filter=dataclasses.replace(
         small_preset().command_filter, natural_frequency_rad_s=wn, damping=zeta))
-    return pack_row(preset, table1(), np.asarray(preset.beta), 1.0 / dt)
+    return packed(preset)
 
 
-def run_filter(c: np.ndarray, targets: np.ndarray) -> np.ndarray:
-    f = np.zeros(5)
+def run_filter(c: np.ndarray, targets: np.ndarray, dt: float = DT) -> np.ndarray:
+    """(θ_c, θ̇_c, θ̈_c) of the θ filter fed ``targets`` every dt, started on the first."""
+    mem = np.zeros(1, smc.MEMORY)[0]
+    phi = transition(c['filter_frequency'], c['filter_damping'], dt)
     out = np.empty((len(targets), 3))
     for k, target in enumerate(targets):
-        out[k] = smc.command_filter_step(c, f, 0, float(target))
-        f[4] = 1.0
+        sp = smc.AttitudeSetpoint(0.0, 0.0, float(target), 0.0)
+        theta, _ = smc.command_filter(c, mem, sp, dt if k else 0.0, k == 0, phi)
+        out[k] = theta
     return out
+
+
+def expm(a: np.ndarray) -> np.ndarray:
+    """Matrix exponential by scaling and squaring with a Taylor series: the reference the
+    filter's closed form is checked against."""
+    norm = np.linalg.norm(a, np.inf)
+    squarings = max(0, int(np.ceil(np.log2(norm))) + 1) if norm > 0.5 else 0
+    scaled = a / 2.0**squarings
+    result, term = np.eye(len(a)), np.eye(len(a))
+    for k in range(1, 20):
+        term = term @ scaled / k
+        result = result + term
+    for _ in range(squarings):
+        result = result @ result
+    return result
 
 
 def test_item8_expm_of_a_rotation_generator():
@@ -570,14 +610,31 @@ def test_item8_expm_of_diagonal_and_nilpotent_matrices():
                                [[1.0, 3.0], [0.0, 1.0]], atol=1e-15)
 
 
-def test_item8_filter_matrix_is_the_zoh_discretization():
-    ad_bd = command_filter(WN, ZETA, DT)
-    assert ad_bd.shape == (2, 3)
-    a = np.array([[0.0, 1.0], [-WN**2, -2 * ZETA * WN]])
-    ad = ad_bd[:, :2]
-    # A_d = e^{A dt}; a constant input θ_d is a fixed point: A_d (θ, 0) + B_d θ = (θ, 0).
-    np.testing.assert_allclose(ad, expm(a * DT), atol=1e-12)
-    np.testing.assert_allclose(ad @ [1.0, 0.0] + ad_bd[:, 2], [1.0, 0.0], atol=1e-12)
+@pytest.mark.parametrize('zeta', [0.1, 0.7, 1.0 - 1e-9, 1.0, 1.0 + 1e-9, 1.5, 5.0])
+@pytest.mark.parametrize('wn_dt', [1e-4, 0.016, 0.3, 2.0, 15.0])
+def test_item8_closed_form_transition_is_the_matrix_exponential(zeta, wn_dt):
+    a = np.array([[0.0, 1.0], [-WN**2, -2 * zeta * WN]])
+    dt = wn_dt / WN
+    got = np.reshape(transition(WN, zeta, dt), (2, 2))
+    want = expm(a * dt)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12 * np.abs(want).max())
+
+
+def test_item8_closed_form_stays_finite_far_beyond_the_bandwidth():
+    for zeta in (0.1, 1.0, 5.0):
+        phi = transition(2000.0, zeta, 1.0)  # ωn·dt = 2000
+        assert np.all(np.isfinite(phi)) and np.all(np.abs(phi) < 1e-12)
+
+
+def test_item8_a_held_target_is_the_filters_rest_point():
+    # Φ (x − (θ_d, 0)) + (θ_d, 0): at rest on θ_d, it stays there for any dt.
+    c = filter_row()
+    mem = np.zeros(1, smc.MEMORY)[0]
+    sp = smc.AttitudeSetpoint(0.0, 0.0, 0.25, 0.0)
+    smc.command_filter(c, mem, sp, 0.0, True, transition(WN, ZETA, 0.0))
+    for dt in (1e-4, 0.002, 0.02, 0.5):
+        theta, _ = smc.command_filter(c, mem, sp, dt, False, transition(WN, ZETA, dt))
+        assert tuple(theta) == pytest.approx((0.25, 0.0, 0.0), abs=1e-15)
 
 
 def test_item8_filter_tracks_a_sinusoid_with_the_documented_lag():
@@ -597,7 +654,7 @@ def test_item8_filter_tracks_a_sinusoid_with_the_documented_lag():
 @pytest.mark.parametrize('dt', [DT, DT / 10])
 def test_item8_filter_rate_and_acceleration_are_its_derivatives(dt):
     t = np.arange(0, 10.0, dt)
-    out = run_filter(filter_row(dt=dt), 0.2 * np.sin(0.8 * t) + 0.05 * np.cos(2.3 * t))
+    out = run_filter(filter_row(), 0.2 * np.sin(0.8 * t) + 0.05 * np.cos(2.3 * t), dt)
     pos, vel, acc = out.T
     inner = slice(50, -50)
     np.testing.assert_allclose(np.gradient(pos, dt)[inner], vel[inner],
@@ -620,10 +677,10 @@ def test_item8_step_settles_at_the_step_value_without_overshoot():
 
 
 def test_item8_filter_is_stable_for_a_large_bandwidth_times_step():
-    c = filter_row(wn=1500.0, zeta=0.7, dt=0.01)  # ωn·dt = 15
-    ad = command_filter(1500.0, 0.7, 0.01)[:, :2]
+    c = filter_row(wn=1500.0, zeta=0.7)  # ωn·dt = 15
+    ad = np.reshape(transition(1500.0, 0.7, 0.01), (2, 2))
     assert np.all(np.abs(np.linalg.eigvals(ad)) < 1.0)
-    out = run_filter(c, np.r_[0.0, np.full(200, -0.4)])
+    out = run_filter(c, np.r_[0.0, np.full(200, -0.4)], 0.01)
     assert out[-1, 0] == pytest.approx(-0.4, abs=1e-9)
 
 

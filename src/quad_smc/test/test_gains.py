@@ -10,7 +10,6 @@ import pytest
 import yaml
 
 from quad_core.airframe import Airframe, Propulsion
-from quad_smc import smc
 from quad_smc.controller import SmcPreset, build_smc, load_preset
 from quad_smc.gains import (
     CHANNELS,
@@ -48,7 +47,7 @@ def preset(**changes) -> SmcPreset:
 
 
 def controller(p: SmcPreset, uncertainty: Uncertainty):
-    return build_smc(p, AIRFRAME, uncertainty, V_BAR, A_BAR, 500.0)
+    return build_smc(p, AIRFRAME, uncertainty, V_BAR, A_BAR, 0.05)
 
 
 # --- the bound ----------------------------------------------------------------------------------
@@ -121,7 +120,7 @@ def test_synthesize_uses_the_bound_as_beta_and_every_channel_holds():
     bound = bounds(FULL)
     assert all(row['ok'] for row in ctrl.gain_check.values())
     np.testing.assert_allclose([ctrl.gain_check[c]['beta'] for c in CHANNELS], bound, rtol=1e-15)
-    np.testing.assert_allclose(ctrl.row[smc.BETA:smc.BETA + 6], bound, rtol=1e-15)
+    np.testing.assert_allclose(ctrl.params['beta'][0], bound, rtol=1e-15)
 
 
 def test_synthesize_preset_loads_from_yaml_without_beta(tmp_path):
@@ -149,7 +148,7 @@ def test_fixed_beta_below_the_bound_warns_naming_channel_value_and_bound():
     assert f'{bound[2]:.4g}' in messages[0]
     assert 'gains_preset' in messages[0]
     assert ctrl.gain_check['z']['ok'] is False
-    np.testing.assert_allclose(ctrl.row[smc.BETA:smc.BETA + 6], beta)
+    np.testing.assert_allclose(ctrl.params['beta'][0], beta)
 
 
 def test_one_warning_per_low_channel():
