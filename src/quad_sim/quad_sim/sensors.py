@@ -45,6 +45,20 @@ class ImuConfig:
     accel_noise_m_s2: float = spec(8.9e-2, low=0.0, high=100.0, unit='m/s²')
     accel_bias_m_s2: float = spec(0.196, low=0.0, high=100.0, unit='m/s²')
     accel_bias_walk_m_s3: float = spec(6.0e-3, low=0.0, high=100.0, unit='m/s²/√s')
+    #: Timing, as on a companion computer (one timing for the whole batch). Each sample's
+    #: instant is offset from its nominal one by a uniform draw within ±``jitter`` periods.
+    jitter: float = spec(0.0, low=0.0, high=0.45)
+    #: Each sample is lost with this probability.
+    drop_probability: float = spec(0.0, low=0.0, high=0.5)
+    #: Stalls per second, at random (Poisson): the samples captured during a stall of
+    #: ``burst_duration_s`` are delivered together at its end, as a busy computer's queue does.
+    bursts_per_s: float = spec(0.0, low=0.0, high=100.0, unit='1/s')
+    burst_duration_s: float = spec(0.02, low=1e-4, high=1.0, unit='s')
+
+    @property
+    def nominal_timing(self) -> bool:
+        """Samples at exact instants, none lost, none held back."""
+        return self.jitter == 0.0 and self.drop_probability == 0.0 and self.bursts_per_s == 0.0
 
 
 @dataclass(frozen=True)
@@ -211,16 +225,56 @@ def _corrupt(signal: np.ndarray, bias: np.ndarray, walk_draw: np.ndarray, walk_s
 # --- the suite ------------------------------------------------------------------------------------
 
 class _Clock:
-    """Sample times at a fixed rate, taken at the first step at or after each one."""
+    """Sample instants t0 + k·period, taken at the first step at or after each one (instants a
+    step passes over are merged into one sample).
 
-    def __init__(self, rate_hz: float, t0: float) -> None:
-        self.period, self.next = 1.0 / rate_hz, t0
+    With an IMU's timing (:class:`ImuConfig`), each instant is jittered, some are lost, and a
+    sample captured in a stall arrives at the stall's end; the draws are made instant by
+    instant, so the schedule does not depend on how finely the caller steps. ``passed`` counts
+    the instants (taken or lost) up to the newest sample, so that the sensor noise can be drawn
+    per instant: the same instant gets the same noise whatever the timing.
+    """
 
-    def due(self, t: float) -> bool:
+    def __init__(self, rate_hz: float, t0: float, timing: ImuConfig | None = None,
+                 rng: np.random.Generator | None = None,
+                 bursts: np.random.Generator | None = None) -> None:
+        self.period, self.t0, self.k = 1.0 / rate_hz, t0, 0
+        self.timing = None if timing is None or timing.nominal_timing else timing
+        self._rng, self._bursts = rng, bursts
+        self._stall = (-math.inf, -math.inf)
+        self.next, self._next_k = self._instant()
+        self.passed = 0
+
+    def _instant(self) -> tuple[float, int]:
+        """The next sample's instant and index, lost ones skipped."""
+        while True:
+            k, self.k = self.k, self.k + 1
+            if self.timing is None:
+                return self.t0 + k * self.period, k
+            jitter, lost = self._rng.random(2)
+            if lost >= self.timing.drop_probability:
+                offset = self.timing.jitter * (2.0 * jitter - 1.0)
+                return max(self.t0, self.t0 + (k + offset) * self.period), k
+
+    def due(self, t: float) -> int:
+        """How many instants passed with the sample taken at t (0: none is taken)."""
         if t + TIME_EPS < self.next:
-            return False
-        self.next += self.period * max(1, math.floor((t - self.next) / self.period + 1 + 1e-9))
-        return True
+            return 0
+        before = self.passed
+        while self.next <= t + TIME_EPS:
+            self.passed = self._next_k + 1
+            self.next, self._next_k = self._instant()
+        return self.passed - before
+
+    def arrival(self, t: float) -> float:
+        """When a sample captured at t is delivered: at t, or at the end of its stall."""
+        if self.timing is None or self.timing.bursts_per_s == 0.0:
+            return t
+        while self._stall[1] <= t:
+            start = self._stall[1] if math.isfinite(self._stall[1]) else self.t0
+            start += self._bursts.exponential(1.0 / self.timing.bursts_per_s)
+            self._stall = (start, start + self.timing.burst_duration_s)
+        return self._stall[1] if self._stall[0] <= t else t
 
 
 class SensorSuite:
@@ -243,36 +297,52 @@ class SensorSuite:
         self.rows = np.arange(n) if rows is None else np.asarray(rows, dtype=int)
         if self.rows.shape != (n,) or self.rows.min() < 0 or self.rows.max() >= self.batch:
             raise ValueError(f'rows: must be {n} indices into a batch of {self.batch}')
-        imu_seed, mocap_seed = np.random.SeedSequence(sensing.seed).spawn(2)
+        imu_seed, mocap_seed, timing_seed, burst_seed = np.random.SeedSequence(
+            sensing.seed).spawn(4)
         self._imu_rng = np.random.default_rng(imu_seed)
         self._mocap_rng = np.random.default_rng(mocap_seed)
         imu = sensing.imu
         self.gyro_bias = self._draw(self._imu_rng, imu.gyro_bias_rad_s)
         self.accel_bias = self._draw(self._imu_rng, imu.accel_bias_m_s2)
-        self._imu_clock = _Clock(imu.rate_hz, t0)
+        self._imu_clock = _Clock(imu.rate_hz, t0, imu, np.random.default_rng(timing_seed),
+                                 np.random.default_rng(burst_seed))
         self._mocap_clock = _Clock(sensing.mocap.rate_hz, t0)
         self._last_imu_t = t0
+        self._imu_queue: deque[tuple[float, ImuSample]] = deque()
         self._queue: deque[MocapSample] = deque()
 
     def _draw(self, rng: np.random.Generator, std: float, size: int = 3) -> np.ndarray:
         """Normal draws for the whole batch, kept for this suite's rows."""
         return std * rng.standard_normal((self.batch, size))[self.rows]
 
+    def next_time(self) -> float:
+        """When the next sample is captured or a held one delivered, s."""
+        times = [self._imu_clock.next, self._mocap_clock.next]
+        times += [q[0].arrival for q in (self._queue,) if q]
+        times += [q[0][0] for q in (self._imu_queue,) if q]
+        return min(times)
+
     def step(self, t: float, x: np.ndarray) -> Readings:
-        """The IMU sample (if due) and the mocap frames delivered by time t."""
-        imu = [self._imu(t, x)] if self._imu_clock.due(t) else []
+        """The IMU samples and mocap frames delivered by time t (a sample due now is captured
+        from the state x at t)."""
+        passed = self._imu_clock.due(t)
+        if passed:
+            self._imu_queue.append((self._imu_clock.arrival(t), self._imu(t, x, passed)))
         if self._mocap_clock.due(t):
             self._capture(t, x)
-        delivered = []
+        imu, delivered = [], []
+        while self._imu_queue and self._imu_queue[0][0] <= t + TIME_EPS:
+            imu.append(self._imu_queue.popleft()[1])
         while self._queue and self._queue[0].arrival <= t + TIME_EPS:
             delivered.append(self._queue.popleft())
         return Readings(imu, delivered)
 
-    def _imu(self, t: float, x: np.ndarray) -> ImuSample:
+    def _imu(self, t: float, x: np.ndarray, passed: int) -> ImuSample:
         cfg = self.sensing.imu
         root_dt = math.sqrt(max(t - self._last_imu_t, 0.0))
         self._last_imu_t = t
-        z = self._imu_rng.standard_normal((self.batch, 12))[self.rows]
+        # One draw per instant passed, lost ones included: each instant keeps its noise.
+        z = self._imu_rng.standard_normal((passed, self.batch, 12))[-1, self.rows]
         gyro, accel = true_imu(self.plant, x, t)
         _corrupt(gyro, self.gyro_bias, z[:, 0:3], cfg.gyro_bias_walk_rad_s2 * root_dt,
                  z[:, 6:9], cfg.gyro_noise_rad_s)

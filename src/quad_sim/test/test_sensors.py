@@ -293,3 +293,88 @@ def test_sensing_config_from_yaml():
         parse(Sensing, {'mode': 'perfect'}, 'scenario.yaml', 'sensing')
     with pytest.raises(ConfigError, match=r'sensing.mocap.latency_s'):
         parse(Sensing, {'mocap': {'latency_s': -0.1}}, 'scenario.yaml', 'sensing')
+
+
+# --- IMU timing: jitter, lost samples, stalls ----------------------------------------------------
+
+FINE_HZ = 10000.0  # the headless runner's plant grid at a 0.1 ms step
+
+
+def imu_timeline(imu: ImuConfig, seconds: float, seed: int = 3) -> list[tuple[float, float]]:
+    """(delivered at, stamp) of every IMU sample, stepping to each instant the suite names, as
+    the headless runner does."""
+    plant = make_plant()
+    x, _ = hovering(plant)
+    suite = SensorSuite(Sensing(imu=imu, seed=seed), plant, FINE_HZ)
+    out, t = [], 0.0
+    while t < seconds:
+        out += [(t, s.t) for s in suite.step(t, x).imu]
+        t = math.ceil((suite.next_time() - 1e-9) * FINE_HZ) / FINE_HZ
+    return out
+
+
+def test_nominal_timing_samples_on_the_grid_at_once():
+    got = imu_timeline(NO_IMU_ERRORS, 0.2)
+    np.testing.assert_allclose([s for _, s in got], np.arange(100) / RATE_HZ, atol=1e-12)
+    assert all(t == s for t, s in got)
+
+
+def test_jitter_moves_each_instant_within_its_bound_and_keeps_the_order():
+    period = 1.0 / RATE_HZ
+    got = imu_timeline(dataclasses.replace(NO_IMU_ERRORS, jitter=0.3), 4.0)
+    stamps = np.array([s for _, s in got])
+    offsets = stamps / period - np.arange(len(stamps))
+    assert len(stamps) == 2000 and np.all(np.diff(stamps) > 0.35 * period)
+    assert np.abs(offsets).max() <= 0.3 + 1e-6 + FINE_HZ**-1 / period  # on the 0.1 ms grid
+    # Spread, and unbiased but for the grid: a sample is taken at the first 0.1 ms step at or
+    # after its instant, 0.025 periods late on average.
+    assert np.abs(offsets).max() > 0.25 and 0.0 < offsets.mean() < 0.05
+
+
+def test_lost_samples_leave_gaps_at_their_rate():
+    got = imu_timeline(dataclasses.replace(NO_IMU_ERRORS, drop_probability=0.05), 10.0)
+    assert 0.04 < 1.0 - len(got) / 5000 < 0.06
+    gaps = np.round(np.diff([s for _, s in got]) * RATE_HZ)
+    assert set(gaps) <= {1.0, 2.0, 3.0, 4.0}
+
+
+def test_a_stall_delivers_its_samples_together_at_its_end():
+    imu = dataclasses.replace(NO_IMU_ERRORS, bursts_per_s=5.0, burst_duration_s=0.02)
+    got = imu_timeline(imu, 10.0)
+    late = [(t, s) for t, s in got if t > s + 1e-9]
+    # 5 stalls a second of 20 ms: about a tenth of the samples are held back, each to the
+    # end of its stall, so they arrive in groups of up to 20 ms / 2 ms = 10.
+    assert 0.06 < len(late) / len(got) < 0.14
+    assert max(t - s for t, s in late) <= 0.02 + 1e-9
+    arrivals, counts = np.unique([t for t, _ in late], return_counts=True)
+    assert counts.max() == 10 and len(arrivals) > 30
+    assert [s for _, s in got] == sorted(s for _, s in got)  # in stamp order
+
+
+def test_timing_is_seeded_and_validated():
+    imu = dataclasses.replace(NO_IMU_ERRORS, jitter=0.3, drop_probability=0.05,
+                              bursts_per_s=2.0)
+    assert imu_timeline(imu, 1.0, seed=5) == imu_timeline(imu, 1.0, seed=5)
+    assert imu_timeline(imu, 1.0, seed=5) != imu_timeline(imu, 1.0, seed=6)
+    for key, bad in (('jitter', 0.5), ('drop_probability', -0.1), ('bursts_per_s', 1e3),
+                     ('burst_duration_s', 0.0)):
+        with pytest.raises(ConfigError, match=rf'sensing\.imu\.{key}'):
+            parse(Sensing, {'imu': {key: bad}}, 'scenario.yaml', 'sensing')
+
+
+def test_each_instant_keeps_its_noise_whatever_the_timing():
+    """A lost sample's noise is drawn and dropped with it, so the others see the same noise
+    as at a fixed rate: a comparison of timings is not one of noise draws."""
+    noisy = ImuConfig(gyro_bias_walk_rad_s2=0.0, accel_bias_walk_m_s3=0.0)
+    plant = make_plant()
+    x, _ = hovering(plant)
+    samples = {}
+    lossy = dataclasses.replace(noisy, drop_probability=0.2)
+    for label, imu in (('fixed', noisy), ('lossy', lossy)):
+        suite = SensorSuite(Sensing(imu=imu, seed=8), plant, RATE_HZ)
+        samples[label] = {round(s.t * RATE_HZ): s.gyro[0].copy()
+                          for k in range(500) for s in suite.step(k / RATE_HZ, x).imu}
+    kept = samples['lossy']
+    assert 350 < len(kept) < 450
+    for k, gyro in kept.items():
+        np.testing.assert_array_equal(gyro, samples['fixed'][k])
