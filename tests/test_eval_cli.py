@@ -68,24 +68,25 @@ def step_messages(rec: Recording, k: int, stamp: int) -> dict[str, object]:
     state, cmd = rec.state[k], rec.command[k]
     odom = _header(Odometry(), stamp)
     odom.child_frame_id = 'base_link'
-    _xyz(odom.pose.pose.position, state[0:3])
-    _quat(odom.pose.pose.orientation, *state[6:9])
-    _xyz(odom.twist.twist.linear, state[3:6])
-    _xyz(odom.twist.twist.angular, body_rates_from_euler(*state[6:8], *state[9:12]))
+    _xyz(odom.pose.pose.position, state['position'])
+    _quat(odom.pose.pose.orientation, *state['euler'])
+    _xyz(odom.twist.twist.linear, state['velocity'])
+    _xyz(odom.twist.twist.angular, body_rates_from_euler(*state['euler'][:2],
+                                                         *state['euler_rate']))
     ref = _header(PoseStamped(), stamp)
     _xyz(ref.pose.position, rec.ref_position[k])
     _quat(ref.pose.orientation, 0.0, 0.0, rec.ref_yaw[k])
     motor = _header(JointState(name=[f'rotor_{i}' for i in range(1, 5)],
-                               effort=[float(v) for v in cmd[0:4]],
-                               velocity=[float(v) for v in cmd[4:8]]), stamp, '')
+                               effort=[float(v) for v in cmd['voltage']],
+                               velocity=[float(v) for v in cmd['rotor_speed']]), stamp, '')
     wrench = _header(WrenchStamped(), stamp, 'base_link')
-    f, tau1, tau2, tau3 = (float(v) for v in cmd[8:12])
-    wrench.wrench.force.z, wrench.wrench.torque.y = f, tau1
+    tau1, tau2, tau3 = (float(v) for v in cmd['torque'])
+    wrench.wrench.force.z, wrench.wrench.torque.y = float(cmd['thrust']), tau1
     wrench.wrench.torque.x, wrench.wrench.torque.z = tau2, tau3
     attitude = _header(QuaternionStamped(), stamp)
-    _quat(attitude.quaternion, *cmd[12:15])
-    surfaces = _header(JointState(name=SURFACE_NAMES, position=[float(v) for v in cmd[15:21]]),
-                       stamp, '')
+    _quat(attitude.quaternion, *cmd['attitude_setpoint'])
+    surfaces = _header(JointState(name=SURFACE_NAMES, position=[
+        float(v) for v in (*cmd['position_surface'], *cmd['attitude_surface'])]), stamp, '')
     return dict(zip(TYPES, (odom, ref, motor, wrench, attitude, surfaces)))
 
 
@@ -167,8 +168,10 @@ def test_the_bag_round_trips_the_recording(flown):
     got, _, notes = evaluate.load_recording(bag)
     assert notes == []
     np.testing.assert_allclose(got.t, rec.t, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(got.state, rec.state, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(got.command, rec.command, rtol=0, atol=1e-9)
+    for name, _ in evaluate.STATE_FIELDS:
+        np.testing.assert_allclose(got.state[name], rec.state[name], rtol=0, atol=1e-9)
+    for name, _ in (f for fields in evaluate.COMMAND_FIELDS.values() for f in fields):
+        np.testing.assert_allclose(got.command[name], rec.command[name], rtol=0, atol=1e-9)
     np.testing.assert_array_equal(got.ref_position, rec.ref_position)
 
 

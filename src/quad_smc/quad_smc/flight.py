@@ -3,18 +3,29 @@
 disarmed → armed → takeoff → mission → land → disarmed, plus hold. Commands move between them;
 failsafes move to hold (pose stale), then land (pose stale for longer, or out of the geofence).
 The kill switch stops the motors from any state.
+
+One :class:`FlightManager` runs N vehicles, each with its own state in a :data:`MEMORY` record,
+so the headless batch, the campaign and ``smc_node`` (N = 1) run the same code. Operator
+commands are applied in Python (they are rare); the per-step failsafes, references and the
+land detector are one numba kernel over the batch.
 """
 
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+from numba import njit, prange
 
 from quad_core.config import spec
-from quad_core.types import ReferenceSample
+from quad_core.jit import serial_and_parallel
+from quad_core.types import VehicleState
 from quad_smc.trajectory import Trajectory
+
+F8 = np.float64
 
 
 class FlightState(enum.Enum):
@@ -28,7 +39,28 @@ class FlightState(enum.Enum):
     LAND = 'land'
 
 
+#: The states by their code in :data:`MEMORY` ``state``.
+STATES = tuple(FlightState)
+DISARMED, ARMED, TAKEOFF, MISSION, HOLD, LAND = range(len(STATES))
 FLYING = (FlightState.TAKEOFF, FlightState.MISSION, FlightState.HOLD, FlightState.LAND)
+COMMANDS = ('arm', 'takeoff', 'start_mission', 'hold', 'land', 'disarm', 'kill')
+#: Per command: the states it is accepted in, and the state it moves to.
+ALLOWED = {
+    'arm': ((FlightState.DISARMED,), FlightState.ARMED),
+    'takeoff': ((FlightState.ARMED,), FlightState.TAKEOFF),
+    'start_mission': ((FlightState.ARMED, FlightState.HOLD, FlightState.TAKEOFF),
+                      FlightState.MISSION),
+    'hold': ((FlightState.TAKEOFF, FlightState.MISSION, FlightState.LAND), FlightState.HOLD),
+    'land': ((FlightState.TAKEOFF, FlightState.MISSION, FlightState.HOLD), FlightState.LAND),
+    'disarm': ((FlightState.ARMED,), FlightState.DISARMED),
+    'kill': (tuple(FlightState), FlightState.DISARMED),
+}
+#: Why the kernel moved a vehicle, by code (0: it did not), and where to.
+GEOFENCE, POSE_LOST, POSE_STALE, LANDED = 1, 2, 3, 4
+REASONS = {GEOFENCE: ('geofence', LAND), POSE_LOST: ('pose lost', LAND),
+           POSE_STALE: ('pose stale', HOLD), LANDED: ('landed', DISARMED)}
+#: A landing descends to this height, below the ground, so that touchdown is certain, m.
+LAND_FLOOR_M = -0.2
 
 
 @dataclass(frozen=True)
@@ -50,99 +82,321 @@ class FlightConfig:
                                              length=3, unit='m')
 
 
-def _hold_reference(position: np.ndarray, yaw: float) -> ReferenceSample:
-    zero = np.zeros(3)
-    return ReferenceSample(np.asarray(position, dtype=float), zero, zero, np.float64(yaw),
-                           np.float64(0.0), np.float64(0.0))
+@dataclass(frozen=True)
+class OperatorCommand:
+    """One scripted operator command of a simulated flight."""
+
+    t_s: float = spec(low=0.0, high=1e5, unit='s')
+    command: str = spec(choices=COMMANDS)
 
 
-@dataclass
+@dataclass(frozen=True)
+class FlightPlan:
+    """How a simulated flight starts and what its operator does, in time order: ``mission``
+    flies the trajectory from t = 0 (the default); ``disarmed`` waits for ``commands``, e.g.
+    arm, takeoff, start_mission, land. Run by the headless runner and, with
+    ``initial_state: scenario``, by ``smc_node``."""
+
+    initial_state: str = spec('mission', choices=('disarmed', 'mission'))
+    commands: tuple[OperatorCommand, ...] = spec(())
+
+    def __post_init__(self) -> None:
+        times = [c.t_s for c in self.commands]
+        if times != sorted(times):
+            raise ValueError(f'commands: must be in time order, got t_s {times}')
+
+
+#: The failsafe and reference settings the kernel reads.
+PARAMS = np.dtype([
+    ('takeoff_altitude', F8), ('takeoff_duration', F8), ('land_speed', F8),
+    ('landed_altitude', F8), ('pose_timeout', F8), ('land_timeout', F8),
+    ('geofence_min', F8, 3), ('geofence_max', F8, 3),
+])
+
+#: One vehicle's flight state.
+MEMORY = np.dtype([
+    ('state', np.int64),  # a code of STATES
+    ('since', F8),  # when it entered that state, s
+    ('anchor', F8, 3),  # where it was then (hold, takeoff and landing start there), m
+    ('yaw', F8),  # its yaw then, rad
+    ('epoch', np.int64),  # in the mission: which of FlightManager.epochs it started at
+])
+
+
+def pack_params(cfg: FlightConfig) -> np.ndarray:
+    """The (1,) :data:`PARAMS` record of a configuration."""
+    p = np.zeros(1, PARAMS)
+    p['takeoff_altitude'], p['takeoff_duration'] = cfg.takeoff_altitude_m, cfg.takeoff_duration_s
+    p['land_speed'], p['landed_altitude'] = cfg.land_speed_m_s, cfg.landed_altitude_m
+    p['pose_timeout'], p['land_timeout'] = cfg.pose_timeout_s, cfg.land_timeout_s
+    p['geofence_min'], p['geofence_max'] = cfg.geofence_min_m, cfg.geofence_max_m
+    return p
+
+
+class Transition(NamedTuple):
+    """One change of flight state."""
+
+    t: float
+    vehicle: int
+    before: str
+    after: str
+    reason: str
+
+
+# --- the per-step kernel --------------------------------------------------------------------------
+
+@njit(cache=True)
+def landed(p, pos, vel) -> bool:
+    """The land detector: a landing is complete below ``landed_altitude`` and slower than
+    ``land_speed`` vertically. The one place that decides touchdown, so a better detector
+    replaces this function alone."""
+    return pos[2] < p.landed_altitude and abs(vel[2]) < p.land_speed
+
+
+@njit(cache=True)
+def _go(m, state: int, t: float, pos, yaw: float) -> int:
+    before = m.state
+    m.state, m.since, m.yaw = state, t, yaw
+    for a in range(3):
+        m.anchor[a] = pos[a]
+    return before
+
+
+@njit(cache=True)
+def failsafe(p, m, t: float, pos, yaw: float, pose_age: float) -> int:
+    """Stale pose → hold, then land; out of the geofence → land. The reason code, 0 if none."""
+    state = m.state
+    if state < TAKEOFF:
+        return 0
+    outside = False
+    for a in range(3):
+        outside |= pos[a] < p.geofence_min[a] or pos[a] > p.geofence_max[a]
+    if outside and state != LAND:
+        _go(m, LAND, t, pos, yaw)
+        return GEOFENCE
+    if pose_age > p.land_timeout and state != LAND:
+        _go(m, LAND, t, pos, yaw)
+        return POSE_LOST
+    if pose_age > p.pose_timeout and (state == TAKEOFF or state == MISSION):
+        _go(m, HOLD, t, pos, yaw)
+        return POSE_STALE
+    return 0
+
+
+@njit(cache=True)
+def _hold(ref, position, yaw: float) -> None:
+    for a in range(3):
+        ref.position[a] = position[a]
+        ref.velocity[a] = ref.acceleration[a] = 0.0
+    ref.yaw, ref.yaw_rate, ref.yaw_acceleration = yaw, 0.0, 0.0
+
+
+@njit(cache=True)
+def _takeoff(p, m, elapsed: float, ref) -> None:
+    """Minimum-jerk climb from the anchor to the takeoff altitude."""
+    tau = min(max(elapsed / p.takeoff_duration, 0.0), 1.0)
+    height = p.takeoff_altitude - m.anchor[2]
+    _hold(ref, m.anchor, m.yaw)
+    ref.position[2] += height * (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
+    ref.velocity[2] = height * (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / p.takeoff_duration
+    ref.acceleration[2] = height * (60 * tau - 180 * tau**2 + 120 * tau**3) \
+        / p.takeoff_duration**2
+
+
+@njit(cache=True)
+def _landing(p, m, elapsed: float, ref) -> None:
+    """Descend at the landing speed to just below the ground, so touchdown is certain."""
+    _hold(ref, m.anchor, m.yaw)
+    z = max(m.anchor[2] - p.land_speed * elapsed, LAND_FLOOR_M)
+    ref.position[2] = z
+    ref.velocity[2] = -p.land_speed if z > LAND_FLOOR_M else 0.0
+
+
+@njit(cache=True)
+def track(p, m, table, rows, t: float, pos, yaw: float, ref) -> bool:
+    """What to track at t into ``ref``; whether the motors run. In the mission the record is
+    ``table[rows[epoch]]`` (:meth:`Mission.rows`); with the motors off the reference holds
+    where the vehicle is."""
+    state, elapsed = m.state, t - m.since
+    if state == MISSION:
+        row = table[rows[m.epoch]]
+        for a in range(3):
+            ref.position[a], ref.velocity[a] = row.position[a], row.velocity[a]
+            ref.acceleration[a] = row.acceleration[a]
+        ref.yaw, ref.yaw_rate, ref.yaw_acceleration = (row.yaw, row.yaw_rate,
+                                                       row.yaw_acceleration)
+    elif state == HOLD:
+        _hold(ref, m.anchor, m.yaw)
+    elif state == TAKEOFF:
+        _takeoff(p, m, elapsed, ref)
+    elif state == LAND:
+        _landing(p, m, elapsed, ref)
+    else:
+        _hold(ref, pos, yaw)
+        return False
+    return True
+
+
+def _step_batch(p, memory, table, rows, t: float, pos, vel, euler, pose_age, ref, active,
+                log) -> int:
+    """Failsafes, the land detector, then the reference of every vehicle; (reason, state
+    before) of each change into ``log`` (N, 2, 2); the number of changes. A vehicle with no
+    state yet (no pose) keeps its motors off and its flight state."""
+    changes = 0
+    for i in prange(pos.shape[0]):
+        m = memory[i]
+        log[i, 0, 0] = log[i, 1, 0] = 0
+        if not math.isfinite(pose_age[i]):
+            active[i] = False
+            _hold(ref[i], pos[i], euler[i, 2])
+            continue
+        log[i, 0, 1] = m.state
+        log[i, 0, 0] = failsafe(p[0], m, t, pos[i], euler[i, 2], pose_age[i])
+        log[i, 1, 1] = m.state
+        if m.state == LAND and landed(p[0], pos[i], vel[i]):
+            _go(m, DISARMED, t, pos[i], m.yaw)
+            log[i, 1, 0] = LANDED
+        active[i] = track(p[0], m, table, rows, t, pos[i], euler[i, 2], ref[i])
+        changes += (log[i, 0, 0] != 0) + (log[i, 1, 0] != 0)
+    return changes
+
+
+_step_serial, _step_parallel = serial_and_parallel(_step_batch)
+
+
+def _track_batch(p, memory, table, rows, t: float, pos, euler, ref) -> None:
+    """The reference of every vehicle at t, its flight state unchanged."""
+    for i in prange(pos.shape[0]):
+        track(p[0], memory[i], table, rows, t, pos[i], euler[i, 2], ref[i])
+
+
+_track_serial, _track_parallel = serial_and_parallel(_track_batch)
+#: Batches at least this large run on all cores.
+PARALLEL_FROM = 64
+
+
+# --- the mission ---------------------------------------------------------------------------------
+
+class Mission:
+    """The mission trajectory as REFERENCE records at elapsed times.
+
+    With ``period_s``, the records on that grid up to ``duration_s`` are computed once, in one
+    vectorised call, and a time on the grid is looked up (the headless runner's fixed control
+    steps); any other time is sampled when asked.
+    """
+
+    #: A time this close to a grid point is on it, s.
+    ON_GRID_S = 1e-9
+
+    def __init__(self, trajectory: Trajectory, period_s: float | None = None,
+                 duration_s: float = 0.0) -> None:
+        self.trajectory = trajectory
+        self._period = period_s
+        self._table = (trajectory.sample(np.arange(round(duration_s / period_s) + 1)
+                                         * period_s).records() if period_s else None)
+        self._rows = np.zeros(1, np.int64)
+
+    def rows(self, elapsed: list[float]) -> tuple[np.ndarray, np.ndarray]:
+        """(table, row per elapsed time): the records of the mission at each elapsed time are
+        ``table[row[k]]``."""
+        if len(self._rows) != len(elapsed):
+            self._rows = np.zeros(len(elapsed), np.int64)
+        if self._table is not None:
+            for k, e in enumerate(elapsed):
+                row = round(e / self._period)
+                if not (0 <= row < len(self._table)
+                        and abs(e - row * self._period) <= self.ON_GRID_S):
+                    break
+                self._rows[k] = row
+            else:
+                return self._table, self._rows
+        self._rows[:] = np.arange(len(elapsed))
+        return self.trajectory.sample(np.asarray(elapsed)).records(), self._rows
+
+
+# --- the manager ---------------------------------------------------------------------------------
+
 class FlightManager:
-    """The state machine, with the reference it produces in each state."""
+    """The state machine of N vehicles, with the reference it produces in each state."""
 
-    config: FlightConfig
-    mission: Trajectory
-    state: FlightState = FlightState.DISARMED
-    #: (time s, from, to, reason) of every transition.
-    events: list[tuple[float, str, str, str]] = field(default_factory=list)
-    _since: float = 0.0
-    _anchor: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    _yaw: float = 0.0
+    def __init__(self, config: FlightConfig, mission: Mission, n: int = 1,
+                 initial: FlightState = FlightState.DISARMED) -> None:
+        self.config = config
+        self.mission = mission
+        self.n = n
+        self.memory = np.zeros(n, MEMORY)
+        self.memory['state'] = STATES.index(initial)
+        #: When vehicles started the mission, s: its time is t minus one of these.
+        self.epochs = [0.0]
+        #: Every change of state, in order.
+        self.events: list[Transition] = []
+        self._log = np.zeros((n, 2, 2), np.int64)
+        parallel = n >= PARALLEL_FROM
+        self._step = _step_parallel if parallel else _step_serial
+        self._track = _track_parallel if parallel else _track_serial
 
-    def _go(self, t: float, state: FlightState, reason: str, position: np.ndarray,
-            yaw: float) -> None:
-        self.events.append((t, self.state.value, state.value, reason))
-        self.state, self._since = state, t
-        self._anchor, self._yaw = np.array(position, dtype=float), float(yaw)
+    @property
+    def config(self) -> FlightConfig:
+        """The settings; they may change in flight (``smc_node``'s parameters)."""
+        return self._config
 
-    def command(self, name: str, t: float, position: np.ndarray, yaw: float) -> tuple[bool, str]:
-        """Apply an operator command; returns whether it was accepted, and why not."""
-        allowed = {
-            'arm': (FlightState.DISARMED,), 'takeoff': (FlightState.ARMED,),
-            'start_mission': (FlightState.ARMED, FlightState.HOLD, FlightState.TAKEOFF),
-            'hold': (FlightState.TAKEOFF, FlightState.MISSION, FlightState.LAND),
-            'land': (FlightState.TAKEOFF, FlightState.MISSION, FlightState.HOLD),
-            'disarm': (FlightState.ARMED,), 'kill': tuple(FlightState),
-        }
-        target = {'arm': FlightState.ARMED, 'takeoff': FlightState.TAKEOFF,
-                  'start_mission': FlightState.MISSION, 'hold': FlightState.HOLD,
-                  'land': FlightState.LAND, 'disarm': FlightState.DISARMED,
-                  'kill': FlightState.DISARMED}
-        if name not in allowed:
-            return False, f'unknown command {name!r}'
-        if self.state not in allowed[name]:
-            return False, f'{name} is not allowed in state {self.state.value}'
-        self._go(t, target[name], name, position, yaw)
-        return True, f'{name}: now {self.state.value}'
+    @config.setter
+    def config(self, cfg: FlightConfig) -> None:
+        self._config, self._params = cfg, pack_params(cfg)
 
-    def failsafe(self, t: float, position: np.ndarray, yaw: float, pose_age_s: float) -> None:
-        """Stale pose → hold, then land; out of the geofence → land."""
-        if self.state not in FLYING:
-            return
-        cfg = self.config
-        outside = np.any(position < cfg.geofence_min_m) or np.any(position > cfg.geofence_max_m)
-        if outside and self.state != FlightState.LAND:
-            self._go(t, FlightState.LAND, 'geofence', position, yaw)
-        elif pose_age_s > cfg.land_timeout_s and self.state != FlightState.LAND:
-            self._go(t, FlightState.LAND, 'pose lost', position, yaw)
-        elif pose_age_s > cfg.pose_timeout_s and self.state in (FlightState.TAKEOFF,
-                                                                FlightState.MISSION):
-            self._go(t, FlightState.HOLD, 'pose stale', position, yaw)
+    @property
+    def states(self) -> np.ndarray:
+        """(N,) state codes, indices of :data:`STATES`."""
+        return self.memory['state']
 
-    def reference(self, t: float, position: np.ndarray, velocity: np.ndarray
-                  ) -> ReferenceSample | None:
-        """What to track now; None when the motors must be off."""
-        cfg, elapsed = self.config, t - self._since
-        if self.state == FlightState.MISSION:
-            return self.mission.sample(elapsed).at(0)
-        if self.state == FlightState.HOLD:
-            return _hold_reference(self._anchor, self._yaw)
-        if self.state == FlightState.TAKEOFF:
-            return self._takeoff(elapsed)
-        if self.state == FlightState.LAND:
-            if position[2] < cfg.landed_altitude_m and abs(velocity[2]) < cfg.land_speed_m_s:
-                self._go(t, FlightState.DISARMED, 'landed', position, self._yaw)
-                return None
-            return self._landing(elapsed)
-        return None
+    @property
+    def state(self) -> FlightState:
+        """The first vehicle's state."""
+        return STATES[self.memory['state'][0]]
 
-    def _takeoff(self, elapsed: float) -> ReferenceSample:
-        """Minimum-jerk climb from the anchor to the takeoff altitude."""
-        cfg = self.config
-        tau = min(max(elapsed / cfg.takeoff_duration_s, 0.0), 1.0)
-        height = cfg.takeoff_altitude_m - self._anchor[2]
-        shape = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
-        rate = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / cfg.takeoff_duration_s
-        accel = (60 * tau - 180 * tau**2 + 120 * tau**3) / cfg.takeoff_duration_s**2
-        ref = _hold_reference(self._anchor + [0.0, 0.0, height * shape], self._yaw)
-        ref.velocity = np.array([0.0, 0.0, height * rate])
-        ref.acceleration = np.array([0.0, 0.0, height * accel])
-        return ref
+    def command(self, name: str, t: float, position: np.ndarray,
+                yaw: np.ndarray) -> tuple[np.ndarray, str]:
+        """Apply an operator command to every vehicle at its (N, 3) position and (N,) yaw:
+        (N,) whether each accepted it, and the new state (or why not) of the first."""
+        if name not in ALLOWED:
+            return np.zeros(self.n, bool), f'unknown command {name!r}'
+        sources, target = ALLOWED[name]
+        before = self.memory['state'].copy()
+        accepted = np.isin(before, [STATES.index(s) for s in sources])
+        m = self.memory
+        m['state'][accepted], m['since'][accepted] = STATES.index(target), t
+        m['anchor'][accepted], m['yaw'][accepted] = position[accepted], yaw[accepted]
+        if target == FlightState.MISSION and accepted.any():
+            if t not in self.epochs:
+                self.epochs.append(t)
+            m['epoch'][accepted] = self.epochs.index(t)
+        self.events += [Transition(t, int(i), STATES[before[i]].value, target.value, name)
+                        for i in np.flatnonzero(accepted)]
+        if accepted[0]:
+            return accepted, f'{name}: now {target.value}'
+        return accepted, f'{name} is not allowed in state {STATES[before[0]].value}'
 
-    def _landing(self, elapsed: float) -> ReferenceSample:
-        """Descend at the landing speed to just below the ground, so touchdown is certain."""
-        speed = self.config.land_speed_m_s
-        z = max(self._anchor[2] - speed * elapsed, -0.2)
-        ref = _hold_reference(np.array([self._anchor[0], self._anchor[1], z]), self._yaw)
-        ref.velocity = np.array([0.0, 0.0, -speed if z > -0.2 else 0.0])
-        return ref
+    def step(self, t: float, state: VehicleState, pose_age: np.ndarray,
+             ref: np.ndarray) -> np.ndarray:
+        """Failsafes, then the reference each vehicle tracks now into the (N,) REFERENCE
+        records ``ref``; (N,) whether its motors run."""
+        table, rows = self.mission.rows([t - e for e in self.epochs])
+        active = np.empty(self.n, np.bool_)
+        if self._step(self._params, self.memory, table, rows, t, state.position,
+                      state.velocity, state.euler, pose_age, ref, active, self._log):
+            self._record(t)
+        return active
+
+    def reference(self, t: float, state: VehicleState, ref: np.ndarray) -> None:
+        """The reference each vehicle tracks at t into ``ref``, its flight state unchanged
+        (what a recording compares against between two steps)."""
+        table, rows = self.mission.rows([t - e for e in self.epochs])
+        self._track(self._params, self.memory, table, rows, t, state.position, state.euler,
+                    ref)
+
+    def _record(self, t: float) -> None:
+        for i, j in zip(*np.nonzero(self._log[:, :, 0])):
+            reason, before = self._log[i, j]
+            name, after = REASONS[reason]
+            self.events.append(Transition(t, int(i), STATES[before].value, STATES[after].value,
+                                          name))

@@ -1,6 +1,9 @@
-"""Everything the onboard controller runs per step, without ROS: estimate, flight state, SMC.
+"""Everything the onboard controller runs per step, without ROS: estimate, flight state,
+failsafes and controller, for one vehicle (``smc_node``) or a batch (the headless runner, the
+Monte Carlo batch and the campaign), through the same code.
 
-The node feeds it sensor samples and asks for a command; a test or a replay can do the same.
+The node feeds it sensor samples and asks for a command; a simulation, a test or a replay does
+the same. :func:`build_law` is the one factory of what a scenario's controller section makes.
 """
 
 from __future__ import annotations
@@ -9,114 +12,150 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from quad_core.airframe import load_airframe
-from quad_core.types import ControlCommand, Controller, ReferenceSample, VehicleState
+from quad_core.airframe import Airframe, load_airframe
+from quad_core.types import REFERENCE, Controller, VehicleState
 from quad_smc.controllers import build_controller, load_controller
 from quad_smc.estimator import StateEstimator
-from quad_smc.flight import FlightConfig, FlightManager, FlightState
+from quad_smc.flight import FlightConfig, FlightManager, FlightPlan, FlightState, Mission
 from quad_smc.scenario import SmcScenario
-from quad_smc.trajectory import build_trajectory
+from quad_smc.trajectory import Trajectory, build_trajectory
+
+#: Operator commands after which the controller starts afresh.
+RESTARTS = ('start_mission', 'takeoff')
+#: A scripted command this close before a step's time is due at that step, s.
+DUE_EPS_S = 1e-9
+
+
+@dataclass(frozen=True)
+class Law:
+    """What a scenario's controller section builds: the nominal airframe, the mission and the
+    controller (any ``type:``)."""
+
+    nominal: Airframe
+    trajectory: Trajectory
+    controller: Controller
+
+
+def build_law(scenario: SmcScenario) -> Law:
+    """Load the airframe and the controller file and build the controller for the scenario's
+    trajectory (its speed and acceleration bounds feed the SMC's eq. (13))."""
+    if scenario.max_control_step_s < 1.0 / scenario.control_rate_hz:
+        raise ValueError(f'max_control_step_s: must be at least the control period '
+                         f'1/{scenario.control_rate_hz:g} Hz, got {scenario.max_control_step_s:g}')
+    nominal = load_airframe(scenario.airframe)
+    trajectory = build_trajectory(scenario.trajectory)
+    v_bar, a_bar = trajectory.bounds(scenario.duration_s)
+    controller = build_controller(load_controller(scenario.controller), nominal,
+                                  scenario.uncertainty, v_bar, a_bar,
+                                  scenario.max_control_step_s)
+    return Law(nominal, trajectory, controller)
 
 
 @dataclass
 class Step:
-    """One control step's output."""
+    """One control step's output for N vehicles."""
 
     t: float
+    #: What the controller flew on.
     state: VehicleState
-    reference: ReferenceSample | None
-    command: ControlCommand
-    flight_state: FlightState
-
-
-def _motors_off() -> ControlCommand:
-    nan = np.full((1, 3), np.nan)
-    return ControlCommand(np.zeros((1, 4)), np.zeros((1, 4)), np.zeros((1, 4)), nan,
-                          np.full((1, 6), np.nan))
+    #: (N,) REFERENCE records: what each vehicle tracked (with its motors off: where it is).
+    reference: np.ndarray
+    #: (N,) COMMAND records.
+    command: np.ndarray
+    #: (N,) whether the motors run.
+    active: np.ndarray
+    #: (N,) flight-state codes, indices of :data:`quad_smc.flight.STATES`.
+    flight_state: np.ndarray
 
 
 class Onboard:
-    """Estimator (or ground truth), flight manager and controller (any type) for one vehicle."""
+    """Estimator (or ground truth), flight manager with its failsafes, and controller, for N
+    vehicles. ``plan`` sets the flight state at start and the operator commands run at their
+    times (simulation); ``mission`` defaults to sampling the trajectory at each step."""
 
     def __init__(self, scenario: SmcScenario, flight: FlightConfig, use_estimator: bool,
-                 initial: FlightState = FlightState.DISARMED) -> None:
-        nominal = load_airframe(scenario.airframe)
-        trajectory = build_trajectory(scenario.trajectory)
-        v_bar, a_bar = trajectory.bounds(scenario.duration_s)
-        self.controller: Controller = build_controller(
-            load_controller(scenario.controller), nominal, scenario.uncertainty, v_bar, a_bar,
-            scenario.control_rate_hz)
-        self.controller.reset(1)
-        self.flight = FlightManager(flight, trajectory, initial)
-        self.estimator = (StateEstimator(scenario.estimator, 1, nominal.gravity_m_s2)
+                 plan: FlightPlan, n: int = 1, law: Law | None = None,
+                 mission: Mission | None = None) -> None:
+        self.law = law or build_law(scenario)
+        self.n = n
+        self.controller = self.law.controller
+        self.controller.reset(n)
+        self.flight = FlightManager(flight, mission or Mission(self.law.trajectory), n,
+                                    FlightState(plan.initial_state))
+        self.commands = list(plan.commands)
+        self.estimator = (StateEstimator(scenario.estimator, n, self.law.nominal.gravity_m_s2)
                           if use_estimator else None)
-        self.truth: VehicleState | None = None
-        self.pose_t = -np.inf
-        self._warm_up(trajectory.sample(0.0).at(0))
+        nan = np.full((n, 3), np.nan)
+        self.truth = VehicleState(nan, nan, nan, nan)
+        self.truth_t = -np.inf
 
-    def _warm_up(self, ref: ReferenceSample) -> None:
+    def warm_up(self) -> None:
         """Load the compiled kernels now, so the first real step is not late (lockstep)."""
-        zero = np.zeros((1, 3))
-        self.controller.update(0.0, VehicleState(zero, zero, zero, zero), ref)
-        self.controller.reset(1)
+        zero = np.zeros((self.n, 3))
+        ref = self.law.trajectory.sample(0.0).at(0).records(self.n)
+        self.controller.update(0.0, VehicleState(zero, zero, zero, zero), ref,
+                               np.ones(self.n, bool))
+        self.controller.reset(self.n)
         if self.estimator is not None:
             self.estimator.imu(0.0, zero, zero)
-            self.estimator.mocap(0.0, zero, np.array([[1.0, 0.0, 0.0, 0.0]]))
+            self.estimator.mocap(0.0, zero, np.tile([1.0, 0.0, 0.0, 0.0], (self.n, 1)))
             self.estimator.state()
-            self.estimator.reset(1)
+            self.estimator.reset(self.n)
 
     def initialize(self, t: float, state: VehicleState) -> None:
         """Start the estimator from a known state (simulation: the ground truth at start)."""
         if self.estimator is not None:
-            self.estimator.reset(1, t, state)
-        self.pose_t = t
+            self.estimator.reset(self.n, t, state)
 
-    def on_pose(self, stamp: float, position: np.ndarray, quaternion: np.ndarray) -> None:
-        """A mocap pose captured at ``stamp``."""
-        self.pose_t = max(self.pose_t, stamp)
+    def on_pose(self, stamp: float, position: np.ndarray, quaternion: np.ndarray,
+                valid: np.ndarray | None = None) -> None:
+        """Mocap poses captured at ``stamp``: (N, 3) positions, (N, 4) quaternions (one
+        vehicle: (3,), (4,)); rows with ``valid`` false were not delivered."""
         if self.estimator is not None:
-            self.estimator.mocap(stamp, position[None, :], quaternion[None, :])
+            self.estimator.mocap(stamp, np.reshape(position, (self.n, 3)),
+                                 np.reshape(quaternion, (self.n, 4)), valid)
 
     def on_imu(self, t: float, gyro: np.ndarray, accel: np.ndarray) -> None:
-        """An IMU sample at t."""
+        """An IMU sample at t: (N, 3) body rates and specific forces (one vehicle: (3,))."""
         if self.estimator is not None:
-            self.estimator.imu(t, gyro[None, :], accel[None, :])
+            self.estimator.imu(t, np.reshape(gyro, (self.n, 3)), np.reshape(accel, (self.n, 3)))
 
     def on_truth(self, t: float, state: VehicleState) -> None:
         """Ground truth, for simulation without the estimator."""
-        self.truth, self.pose_t = state, t
+        self.truth, self.truth_t = state, t
 
-    def pose_age(self, t: float) -> float:
-        """Seconds since the last pose (estimator) or ground truth."""
+    def pose_age(self, t: float) -> np.ndarray:
+        """(N,) seconds since the last pose (estimator) or ground truth; inf before the first."""
         if self.estimator is not None:
-            return float(self.estimator.pose_age_s[0])
-        return t - self.pose_t
+            return self.estimator.pose_age_s
+        return np.full(self.n, t - self.truth_t)
 
-    def state(self) -> VehicleState | None:
-        """The state the controller flies on, once there is one."""
-        if self.estimator is not None:
-            return self.estimator.state() if np.isfinite(self.estimator.pose_age_s[0]) else None
-        return self.truth
+    def state(self) -> VehicleState:
+        """The state the controller flies on (NaN before there is one)."""
+        return self.estimator.state() if self.estimator is not None else self.truth
 
     def command(self, name: str, t: float) -> tuple[bool, str]:
-        """An operator command at t (arm, takeoff, start_mission, hold, land, disarm, kill)."""
+        """An operator command at t (arm, takeoff, start_mission, hold, land, disarm, kill):
+        whether the first vehicle accepted it, and why not."""
         state = self.state()
-        position = state.position[0] if state is not None else np.zeros(3)
-        yaw = float(state.euler[0, 2]) if state is not None else 0.0
-        ok, why = self.flight.command(name, t, position, yaw)
-        if ok and name in ('start_mission', 'takeoff'):
-            self.controller.reset(1)
-        return ok, why
+        accepted, why = self.flight.command(name, t, state.position, state.euler[:, 2])
+        if name in RESTARTS:
+            self.controller.restart(accepted)
+        return bool(accepted[0]), why
+
+    def reference(self, t: float) -> np.ndarray:
+        """(N,) REFERENCE records: what each vehicle tracks at t in its current flight state."""
+        ref = np.empty(self.n, REFERENCE)
+        self.flight.reference(t, self.state(), ref)
+        return ref
 
     def step(self, t: float) -> Step:
-        """The command for time t; motors off until a first state is known."""
+        """The scripted commands due, the failsafes, the reference and the command for time t;
+        motors off until a first state is known."""
+        while self.commands and self.commands[0].t_s <= t + DUE_EPS_S:
+            self.command(self.commands.pop(0).command, t)
         state = self.state()
-        if state is None:
-            nan = np.full((1, 3), np.nan)
-            return Step(t, VehicleState(nan, nan, nan, nan), None, _motors_off(),
-                        self.flight.state)
-        position, velocity = state.position[0], state.velocity[0]
-        self.flight.failsafe(t, position, float(state.euler[0, 2]), self.pose_age(t))
-        ref = self.flight.reference(t, position, velocity)
-        cmd = _motors_off() if ref is None else self.controller.update(t, state, ref)
-        return Step(t, state, ref, cmd, self.flight.state)
+        ref = np.empty(self.n, REFERENCE)
+        active = self.flight.step(t, state, self.pose_age(t), ref)
+        cmd = self.controller.update(t, state, ref, active)
+        return Step(t, state, ref, cmd, active, self.flight.states.copy())

@@ -28,7 +28,7 @@ from quad_core.params import declare
 from quad_core.rotation import quat_from_euler
 from quad_core.scenario import load_sections
 from quad_core.types import VehicleState
-from quad_smc.flight import FlightConfig, FlightState
+from quad_smc.flight import STATES, FlightConfig, FlightPlan
 from quad_smc.onboard import Onboard, Step
 from quad_smc.scenario import SmcScenario
 
@@ -55,8 +55,10 @@ class SmcParams:
     #: With the estimator in simulation: start it from the first ground-truth message, as
     #: the headless runner does, instead of from the first pose.
     initialize_from_truth: bool = spec(False)
-    #: Flight state at start: 'mission' flies at once (simulation), 'disarmed' waits for arm.
-    initial_state: str = spec('disarmed', choices=('disarmed', 'mission'))
+    #: Flight state at start: 'mission' flies at once (simulation), 'disarmed' waits for arm;
+    #: 'scenario' follows the scenario's flight_plan, its start state and its scripted operator
+    #: commands (simulation, as the headless runner does).
+    initial_state: str = spec('disarmed', choices=('disarmed', 'mission', 'scenario'))
     #: 'sample': compute on each IMU sample (or ground truth); 'timer': at the control rate.
     trigger: str = spec('timer', choices=('sample', 'timer'))
     pose_topic: str = spec('/vrpn_mocap/quad/pose')
@@ -75,9 +77,12 @@ class SmcNode(Node):
         super().__init__('quad_smc')
         self.cfg: SmcParams = declare(self, SmcParams, self._reconfigure)
         self.scenario = load_sections(SmcScenario, self.cfg.scenario)
+        plan = (self.scenario.flight_plan if self.cfg.initial_state == 'scenario'
+                else FlightPlan(initial_state=self.cfg.initial_state))
         self.onboard = Onboard(self.scenario, self.cfg.flight,
-                               self.cfg.state_source == 'estimator',
-                               FlightState(self.cfg.initial_state))
+                               self.cfg.state_source == 'estimator', plan)
+        self.onboard.warm_up()
+        self._logged = 0
         self.dropped = {'pose': 0, 'imu': 0, 'truth': 0}
         self._paths = (Path(), Path())
         self._interfaces()
@@ -183,43 +188,48 @@ class SmcNode(Node):
 
     def _control(self, t: float) -> None:
         step = self.onboard.step(t)
-        self.pub_motor.publish(m.motor_msg(t, step.command.voltage[0],
-                                           step.command.rotor_speed[0]))
-        if step.reference is not None:
-            yaw_q = quat_from_euler(0.0, 0.0, float(step.reference.yaw))
-            self.pub_reference.publish(m.pose_msg(t, step.reference.position, yaw_q))
+        cmd, ref = step.command[0], step.reference[0]
+        self.pub_motor.publish(m.motor_msg(t, cmd['voltage'], cmd['rotor_speed']))
+        if step.active[0]:
+            yaw_q = quat_from_euler(0.0, 0.0, float(ref['yaw']))
+            self.pub_reference.publish(m.pose_msg(t, ref['position'], yaw_q))
         self._steps += 1
-        if self._steps % self.cfg.telemetry_every == 0 and step.reference is not None:
+        if self._steps % self.cfg.telemetry_every == 0 and step.active[0]:
             self._publish_telemetry(step)
-        if step.flight_state != self._flight_state:
-            self._flight_state = step.flight_state
-            self.pub_state.publish(String(data=step.flight_state.value))
+        for e in self.onboard.flight.events[self._logged:]:
+            self.get_logger().info(f'flight state: {e.before} -> {e.after} at t = {e.t:.6f} s '
+                                   f'({e.reason})')
+        self._logged = len(self.onboard.flight.events)
+        state = STATES[step.flight_state[0]]
+        if state != self._flight_state:
+            self._flight_state = state
+            self.pub_state.publish(String(data=state.value))
 
     def _publish_telemetry(self, step: Step) -> None:
-        t, cmd, stamp = step.t, step.command, m.to_time(step.t)
+        t, cmd, stamp = step.t, step.command[0], m.to_time(step.t)
         wrench = WrenchStamped()
         wrench.header.stamp, wrench.header.frame_id = stamp, m.BODY
-        thrust, tau1, tau2, tau3 = (float(v) for v in cmd.wrench[0])
-        wrench.wrench.force.z = thrust
+        tau1, tau2, tau3 = (float(v) for v in cmd['torque'])
+        wrench.wrench.force.z = float(cmd['thrust'])
         wrench.wrench.torque.x, wrench.wrench.torque.y, wrench.wrench.torque.z = tau2, tau1, tau3
         self.pub_wrench.publish(wrench)
-        surfaces = JointState(name=list(SURFACES), position=[float(v) for v in cmd.surface[0]])
+        surfaces = JointState(name=list(SURFACES), position=[
+            float(v) for v in (*cmd['position_surface'], *cmd['attitude_surface'])])
         surfaces.header.stamp = stamp
         self.pub_surfaces.publish(surfaces)
         state = step.state
         attitude = quat_from_euler(*(float(v) for v in state.euler[0]))
         self.pub_estimate.publish(m.odometry_msg(t, state.position[0], attitude,
                                                  state.velocity[0], np.zeros(3)))
-        if step.reference is not None:
-            ref = step.reference
-            yaw_q = quat_from_euler(0.0, 0.0, float(ref.yaw))
-            setpoint = QuaternionStamped()
-            setpoint.header.stamp, setpoint.header.frame_id = stamp, m.WORLD
-            q = quat_from_euler(*(float(v) for v in cmd.attitude_setpoint[0]))
-            o = setpoint.quaternion
-            o.w, o.x, o.y, o.z = q
-            self.pub_attitude.publish(setpoint)
-            self._grow_paths(t, ref.position, state.position[0], yaw_q, attitude)
+        ref = step.reference[0]
+        yaw_q = quat_from_euler(0.0, 0.0, float(ref['yaw']))
+        setpoint = QuaternionStamped()
+        setpoint.header.stamp, setpoint.header.frame_id = stamp, m.WORLD
+        q = quat_from_euler(*(float(v) for v in cmd['attitude_setpoint']))
+        o = setpoint.quaternion
+        o.w, o.x, o.y, o.z = q
+        self.pub_attitude.publish(setpoint)
+        self._grow_paths(t, ref['position'], state.position[0], yaw_q, attitude)
 
     def _grow_paths(self, t: float, desired: np.ndarray, actual: np.ndarray, yaw_q: tuple,
                     attitude: tuple) -> None:

@@ -26,7 +26,7 @@ from mcap.exceptions import McapError
 from quad_core import messages as m
 from quad_core.config import ConfigError
 from quad_core.rotation import euler_from_quat
-from quad_core.types import ReferenceSample
+from quad_core.types import COMMAND, STATE, ReferenceSample, records
 from quad_tools import plots, report
 from quad_tools.bag import NotABagError, Truncation, read_messages
 from quad_tools.bag.reader import iter_raw
@@ -144,8 +144,13 @@ CONVERTERS: dict[str, dict[str, Callable[[Any], list[float]]]] = {
     'surfaces': {JOINT_STATE: _surfaces},
 }
 REQUIRED = ('pose', 'reference')
-#: The command streams in ``Recording.command``'s column order, with their widths.
-COMMAND_WIDTHS = {'motor': 8, 'wrench': 4, 'attitude_setpoint': 3, 'surfaces': 6}
+#: The command streams: the COMMAND fields each row fills, in the row's order, with widths.
+COMMAND_FIELDS = {'motor': (('voltage', 4), ('rotor_speed', 4)),
+                  'wrench': (('thrust', 1), ('torque', 3)),
+                  'attitude_setpoint': (('attitude_setpoint', 3),),
+                  'surfaces': (('position_surface', 3), ('attitude_surface', 3))}
+#: A pose row's fields, in the order of ``hold``'s columns.
+STATE_FIELDS = (('position', 3), ('velocity', 3), ('euler', 3), ('euler_rate', 3))
 
 
 # --- reading the bag -----------------------------------------------------------------------------
@@ -256,6 +261,14 @@ def _reference_sample(rows: np.ndarray) -> ReferenceSample:
     return ReferenceSample(rows[:, 0:3], nan3, nan3.copy(), rows[:, 3], nan1, nan1.copy())
 
 
+def _fill(out: np.ndarray, fields: tuple[tuple[str, int], ...], rows: np.ndarray) -> None:
+    """The record fields of ``out`` from consecutive columns of ``rows``."""
+    start = 0
+    for name, width in fields:
+        out[name] = rows[:, start] if width == 1 else rows[:, start:start + width]
+        start += width
+
+
 def build_recording(series: dict[str, Series]) -> tuple[Recording, np.ndarray, list[str]]:
     """The recording at the reference stamps, those stamps (ns), and notes.
 
@@ -270,10 +283,13 @@ def build_recording(series: dict[str, Series]) -> tuple[Recording, np.ndarray, l
     if not keep.any():
         raise EvalError('every reference sample precedes the first pose')
     stamps = ref.stamps[keep]
-    parts = [match(series.get(role), stamps, width) for role, width in COMMAND_WIDTHS.items()]
+    command = records(COMMAND, len(stamps))
+    for role, fields in COMMAND_FIELDS.items():
+        _fill(command, fields, match(series.get(role), stamps, sum(w for _, w in fields)))
+    state = records(STATE, len(stamps))
+    _fill(state, STATE_FIELDS, hold(pose, stamps))
     t = (stamps - ref.stamps[0]) / 1e9
-    rec = Recording(t, hold(pose, stamps), _reference_sample(ref.rows[keep]),
-                    np.column_stack(parts), {'mode': 'recorded'})
+    rec = Recording(t, state, _reference_sample(ref.rows[keep]), command, {'mode': 'recorded'})
     age = hold_age_s(pose.stamps, stamps)
     if age > STALE_POSE_S:
         notes.append(f'the pose is held up to {age:.3g} s old (a gap on the pose topic)')
@@ -313,8 +329,8 @@ def recording_metrics(rec: Recording, settle_s: float, divergence_m: float) -> B
     metrics = BatchMetrics(1, settle_s, divergence_m)
     with np.errstate(all='ignore'):
         for k, t in enumerate(rec.t):
-            metrics.update(float(t), rec.position[k:k + 1], rec.ref_position[k],
-                           rec.euler[k:k + 1, 2], float(rec.ref_yaw[k]))
+            metrics.update(float(t), rec.position[k:k + 1], rec.ref_position[k:k + 1],
+                           rec.euler[k:k + 1, 2], rec.ref_yaw[k:k + 1])
     return metrics
 
 

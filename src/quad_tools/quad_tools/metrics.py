@@ -13,18 +13,18 @@ from quad_core.rotation import wrap_angle
 
 
 @njit(cache=True)
-def _accumulate(pos: np.ndarray, ref_pos: np.ndarray, yaw: np.ndarray, ref_yaw: float,
+def _accumulate(pos: np.ndarray, ref_pos: np.ndarray, yaw: np.ndarray, ref_yaw: np.ndarray,
                 settled: bool, limit: float, sum_sq: np.ndarray, max_error: np.ndarray,
                 max_yaw_error: np.ndarray, diverged: np.ndarray) -> None:
     for i in range(pos.shape[0]):
-        err = math.sqrt((pos[i, 0] - ref_pos[0]) ** 2 + (pos[i, 1] - ref_pos[1]) ** 2
-                        + (pos[i, 2] - ref_pos[2]) ** 2)
+        err = math.sqrt((pos[i, 0] - ref_pos[i, 0]) ** 2 + (pos[i, 1] - ref_pos[i, 1]) ** 2
+                        + (pos[i, 2] - ref_pos[i, 2]) ** 2)
         sum_sq[i] += err * err
         if not err <= limit:  # NaN counts as diverged
             diverged[i] = True
         if settled:
             max_error[i] = max(max_error[i], err if math.isfinite(err) else math.inf)
-            yaw_err = abs(wrap_angle(yaw[i] - ref_yaw))
+            yaw_err = abs(wrap_angle(yaw[i] - ref_yaw[i]))
             max_yaw_error[i] = max(max_yaw_error[i],
                                    yaw_err if math.isfinite(yaw_err) else math.inf)
 
@@ -49,8 +49,9 @@ class BatchMetrics:
         self.diverged = np.zeros(self.n, dtype=bool)
 
     def update(self, t: float, position: np.ndarray, ref_position: np.ndarray,
-               yaw: np.ndarray, ref_yaw: float) -> None:
-        """Fold in one step: positions (N, 3) and yaws (N,) against the reference."""
+               yaw: np.ndarray, ref_yaw: np.ndarray) -> None:
+        """Fold in one step: positions (N, 3) and yaws (N,) against each vehicle's reference,
+        (N, 3) and (N,)."""
         self.steps += 1
         _accumulate(position, ref_position, yaw, ref_yaw, t >= self.settle_s,
                     self.divergence_m, self.sum_sq, self.max_error, self.max_yaw_error,

@@ -6,6 +6,7 @@ only, so memory does not grow with N × steps).
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -13,17 +14,26 @@ from pathlib import Path
 
 import numpy as np
 
-from quad_core.airframe import Airframe, load_airframe
+from quad_core.airframe import Airframe
 from quad_core.config import ConfigError
 from quad_core.rotation import wrap_angle
-from quad_core.types import ControlCommand, Controller, ReferenceSample, VehicleState
+from quad_core.types import (
+    COMMAND,
+    REFERENCE,
+    STATE,
+    Controller,
+    ReferenceSample,
+    VehicleState,
+    records,
+)
 from quad_sim import params
+from quad_sim import params as prm
 from quad_sim.disturbance import schedule
-from quad_sim.plant import Plant
-from quad_sim.sensors import SensorSuite
-from quad_smc.controllers import build_controller, load_controller
-from quad_smc.estimator import StateEstimator
-from quad_smc.trajectory import Trajectory, build_trajectory
+from quad_sim.plant import ROTOR, Plant
+from quad_sim.sensors import TIME_EPS, SensorSuite
+from quad_smc.flight import FlightConfig, Mission, Transition
+from quad_smc.onboard import Law, Onboard, Step, build_law
+from quad_smc.trajectory import Trajectory
 from quad_tools.metrics import BatchMetrics
 from quad_tools.scenario import Scenario, load_scenario
 
@@ -33,24 +43,38 @@ class Recording:
     """Time series of one vehicle at the control rate: what it did and what it was told."""
 
     t: np.ndarray
-    #: (T, 12) position, velocity, Euler angles and Euler rates, as the controller saw them.
+    #: (T,) STATE records: the true state (the runner) or the recorded pose (``./quad eval``).
     state: np.ndarray
+    #: What it tracked at each step (with the motors off: where it was).
     reference: ReferenceSample
-    #: (T, 21) voltage (4), rotor speed (4), wrench (4), attitude setpoint (3), surfaces (6).
+    #: (T,) COMMAND records: every stage's output, as last commanded at each step.
     command: np.ndarray
     #: The sensing block of report.json: mode, and with realistic sensing the seconds the
     #: estimate was stale and the samples the estimator rejected.
     sensing: dict = field(default_factory=lambda: {'mode': 'ideal'})
+    #: (T,) flight-state codes (indices of quad_smc.flight.STATES); None when not known.
+    flight_state: np.ndarray | None = None
+    #: Every flight-state change of this vehicle.
+    events: list[Transition] = field(default_factory=list)
 
-    position = property(lambda self: self.state[:, 0:3])
-    velocity = property(lambda self: self.state[:, 3:6])
-    euler = property(lambda self: self.state[:, 6:9])
+    position = property(lambda self: self.state['position'])
+    velocity = property(lambda self: self.state['velocity'])
+    euler = property(lambda self: self.state['euler'])
     ref_position = property(lambda self: self.reference.position)
     ref_yaw = property(lambda self: self.reference.yaw)
-    voltage = property(lambda self: self.command[:, 0:4])
-    wrench = property(lambda self: self.command[:, 8:12])
-    attitude_setpoint = property(lambda self: self.command[:, 12:15])
-    surface = property(lambda self: self.command[:, 15:21])
+    voltage = property(lambda self: self.command['voltage'])
+    attitude_setpoint = property(lambda self: self.command['attitude_setpoint'])
+
+    @property
+    def wrench(self) -> np.ndarray:
+        """(T, 4) commanded (F, τ1, τ2, τ3), N and N·m."""
+        return np.column_stack([self.command['thrust'], self.command['torque']])
+
+    @property
+    def surface(self) -> np.ndarray:
+        """(T, 6) sliding surfaces (s_x, s_y, s_z, s_θ, s_φ, s_ψ)."""
+        return np.column_stack([self.command['position_surface'],
+                                self.command['attitude_surface']])
 
     @property
     def error(self) -> np.ndarray:
@@ -65,8 +89,9 @@ class Recording:
     def every(self, step: int) -> Recording:
         """Every step-th sample, for plotting long runs."""
         pick = slice(None, None, step)
+        states = None if self.flight_state is None else self.flight_state[pick]
         return Recording(self.t[pick], self.state[pick], self.reference.at(pick),
-                         self.command[pick], self.sensing)
+                         self.command[pick], self.sensing, states, self.events)
 
 
 @dataclass
@@ -80,18 +105,14 @@ class Setup:
 
 
 def prepare(scenario: Scenario) -> Setup:
-    """Load the airframe and the controller file (any ``type:``) and build the controller for
-    the scenario's trajectory."""
-    nominal = load_airframe(scenario.airframe)
-    if scenario.plant_step_s > nominal.propulsion.time_constant_s:
+    """Build the scenario's controller (any ``type:``) for its trajectory, as the onboard
+    stack does (:func:`quad_smc.onboard.build_law`)."""
+    law = build_law(scenario)
+    if scenario.plant_step_s > law.nominal.propulsion.time_constant_s:
         raise ValueError(f'plant_step_s: must be at most the motor time constant '
-                         f'{nominal.propulsion.time_constant_s:g} s of {nominal.name} for a '
-                         f'stable RK4 step, got {scenario.plant_step_s:g}')
-    trajectory = build_trajectory(scenario.trajectory)
-    v_bar, a_bar = trajectory.bounds(scenario.duration_s)
-    controller = build_controller(load_controller(scenario.controller), nominal,
-                                  scenario.uncertainty, v_bar, a_bar, scenario.control_rate_hz)
-    return Setup(scenario, nominal, trajectory, controller)
+                         f'{law.nominal.propulsion.time_constant_s:g} s of {law.nominal.name} '
+                         f'for a stable RK4 step, got {scenario.plant_step_s:g}')
+    return Setup(scenario, law.nominal, law.trajectory, law.controller)
 
 
 def prepare_file(name_or_path: str) -> tuple[Setup, Path, list[str]]:
@@ -118,40 +139,14 @@ def _initial_state(setup: Setup, plant: Plant) -> np.ndarray:
                                hovering=True)
 
 
-class Perception:
-    """What the controller sees: the true state, or the estimator fed by the sensor models."""
-
-    def __init__(self, setup: Setup, plant: Plant, x: np.ndarray,
-                 rows: np.ndarray | None = None, batch: int | None = None) -> None:
-        sc = setup.scenario
-        self.realistic = sc.sensing.mode == 'realistic'
-        n = x.shape[0]
-        self.stale_steps = np.zeros(n, dtype=int)
-        if self.realistic:
-            self.sensors = SensorSuite(sc.sensing, plant, sc.control_rate_hz, batch=batch,
-                                       rows=rows)
-            self.estimator = StateEstimator(sc.estimator, n, setup.nominal.gravity_m_s2, 0.0,
-                                            plant.observe(x))
-
-    def see(self, t: float, x: np.ndarray, truth: VehicleState) -> VehicleState:
-        """Feed the sensor samples due at t to the estimator and return its estimate."""
-        if not self.realistic:
-            return truth
-        readings = self.sensors.step(t, x)
-        for s in readings.imu:
-            self.estimator.imu(s.t, s.gyro, s.accel)
-        for frame in readings.mocap:
-            self.estimator.mocap(frame.stamp, frame.position, frame.quaternion, frame.valid)
-        self.stale_steps += self.estimator.stale
-        return self.estimator.state()
-
-    def summary(self, index: int, period_s: float) -> dict:
-        """The sensing block of report.json for one vehicle."""
-        if not self.realistic:
-            return {'mode': 'ideal'}
-        rejected = {k: int(v[index]) for k, v in self.estimator.rejected.items()}
-        return {'mode': 'realistic', 'stale_s': float(self.stale_steps[index] * period_s),
-                'rejected': rejected}
+def onboard_for(setup: Setup, n: int) -> Onboard:
+    """The onboard stack of ``n`` vehicles for a scenario: estimator (with realistic sensing),
+    flight manager and failsafes with the scenario's flight plan, and the controller. The
+    mission is tabulated at the control rate, where the runner steps."""
+    sc = setup.scenario
+    mission = Mission(setup.trajectory, 1.0 / sc.control_rate_hz, sc.duration_s)
+    return Onboard(sc, FlightConfig(), sc.sensing.mode == 'realistic', sc.flight_plan, n,
+                   Law(setup.nominal, setup.trajectory, setup.controller), mission)
 
 
 def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
@@ -160,41 +155,109 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
              ) -> tuple[BatchMetrics, Recording | None]:
     """Fly ``len(airframes)`` vehicles (their true parameters) through the scenario.
 
-    Metrics and the recording are of the true state; the controller sees ``Perception``.
-    ``sensor_rows`` (rows, batch size) replays the sensor noise those rows had in a batch.
+    Each vehicle flies the onboard stack (:class:`quad_smc.onboard.Onboard`): with ideal
+    sensing on the true state at every control step; with realistic sensing on its estimate,
+    the controller running once per delivered IMU sample at that sample's stamp (folding the
+    samples a stall delivers together), as ``smc_node`` does with ``trigger: sample``. The
+    motors hold the last command in between. Metrics and the recording are of the true state
+    at the control steps. ``sensor_rows`` (rows, batch size) replays the sensor noise those
+    rows had in a batch.
     """
     sc = setup.scenario
     plant = Plant(sc.plant, params.pack(airframes), schedule(sc.disturbances), sc.plant_step_s,
                   sc.ground_contact)
     x = _initial_state(setup, plant)
-    perception = Perception(setup, plant, x, *(sensor_rows or (None, None)))
-    n, period, substeps = len(airframes), 1.0 / sc.control_rate_hz, sc.substeps
-    times = np.arange(round(sc.duration_s * sc.control_rate_hz)) * period
-    refs = setup.trajectory.sample(times)
+    n = len(airframes)
+    onboard = onboard_for(setup, n)
+    sensors = None
+    if onboard.estimator is not None:
+        rows, batch = sensor_rows or (None, None)
+        sensors = SensorSuite(sc.sensing, plant, 1.0 / sc.plant_step_s, batch=batch, rows=rows)
+        onboard.initialize(0.0, plant.observe(x))
+    period, h, every = 1.0 / sc.control_rate_hz, sc.plant_step_s, sc.substeps
+    steps = round(sc.duration_s * sc.control_rate_hz)
+    voltage = np.ascontiguousarray(x[:, ROTOR:ROTOR + 4] / plant.params[:, prm.KV, None])
     metrics = BatchMetrics(n, sc.settle_s, sc.divergence_m)
-    rec = Recording(times, np.full((len(times), 12), np.nan), refs,
-                    np.full((len(times), 21), np.nan)) if record else None
-    setup.controller.reset(n)
-    report_every = max(1, len(times) // 100)
+    rec = _Recorder(steps) if record else None
+    stale = np.zeros(n, dtype=int)
+    step, tick = None, 0
+    report_every = max(1, steps // 100)
     with np.errstate(all='ignore'):  # diverging vehicles overflow; they are flagged, not fatal
-        for k, t in enumerate(times):
+        for k in range(steps):
+            # To control step k, stopping at each sensor instant on the way (plant ticks).
+            while sensors is not None:
+                sensed = math.ceil((sensors.next_time() - TIME_EPS) / h)
+                if sensed >= k * every:
+                    break
+                plant.advance(x, voltage, tick * h, sensed - tick)
+                tick = sensed
+                step = _sensed(onboard, sensors, tick * h, x) or step
+                voltage = _voltage(step, voltage)
+            plant.advance(x, voltage, tick * h, k * every - tick)
+            tick, t = k * every, k * period
             truth = plant.observe(x)
-            ref = refs.at(k)
-            cmd = setup.controller.update(t, perception.see(t, x, truth), ref)
-            metrics.update(t, truth.position, ref.position, truth.euler[:, 2], float(ref.yaw))
+            if sensors is None:
+                onboard.on_truth(t, truth)
+                step = onboard.step(t)
+            else:
+                step = _sensed(onboard, sensors, t, x) or step
+                stale += onboard.estimator.stale
+            voltage = _voltage(step, voltage)
+            # What each vehicle tracks now: the step's, or between two IMU samples the same
+            # flight states' reference at t.
+            ref = step.reference if step is not None and step.t == t else onboard.reference(t)
+            metrics.update(t, truth.position, ref['position'], truth.euler[:, 2], ref['yaw'])
             if rec is not None:
-                _store(rec, k, truth, cmd)
-            plant.advance(x, cmd.voltage, t, substeps)
+                rec.store(k, t, truth, ref, step)
             if progress is not None and k % report_every == 0:
-                progress(k / len(times))
-    if rec is not None:
-        rec.sensing = perception.summary(0, period)
-    return metrics, rec
+                progress(k / steps)
+    if rec is None:
+        return metrics, None
+    return metrics, rec.finish(onboard, stale, period)
 
 
-def _store(rec: Recording, k: int, state: VehicleState, cmd: ControlCommand) -> None:
-    row, out = rec.state[k], rec.command[k]
-    row[0:3], row[3:6], row[6:9], row[9:12] = (state.position[0], state.velocity[0],
-                                               state.euler[0], state.euler_rate[0])
-    out[0:4], out[4:8], out[8:12] = cmd.voltage[0], cmd.rotor_speed[0], cmd.wrench[0]
-    out[12:15], out[15:21] = cmd.attitude_setpoint[0], cmd.surface[0]
+def _voltage(step: Step | None, held: np.ndarray) -> np.ndarray:
+    """The motor voltages of the newest step (held until the next)."""
+    return held if step is None else np.ascontiguousarray(step.command['voltage'])
+
+
+def _sensed(onboard: Onboard, sensors: SensorSuite, t: float, x: np.ndarray) -> Step | None:
+    """Feed the samples delivered at t to the estimator, IMU first as the node does; the step
+    at the newest IMU stamp if any arrived."""
+    readings = sensors.step(t, x)
+    for s in readings.imu:
+        onboard.on_imu(s.t, s.gyro, s.accel)
+    for frame in readings.mocap:
+        onboard.on_pose(frame.stamp, frame.position, frame.quaternion, frame.valid)
+    return onboard.step(readings.imu[-1].t) if readings.imu else None
+
+
+class _Recorder:
+    """Vehicle 0's time series, filled step by step."""
+
+    def __init__(self, steps: int) -> None:
+        self.t = np.empty(steps)
+        self.state = records(STATE, steps)
+        self.reference = records(REFERENCE, steps)
+        self.command = records(COMMAND, steps)
+        self.flight_state = np.zeros(steps, dtype=np.int64)
+
+    def store(self, k: int, t: float, truth: VehicleState, ref: np.ndarray,
+              step: Step | None) -> None:
+        self.t[k] = t
+        row = self.state[k]
+        row['position'], row['velocity'] = truth.position[0], truth.velocity[0]
+        row['euler'], row['euler_rate'] = truth.euler[0], truth.euler_rate[0]
+        self.reference[k] = ref[0]
+        if step is not None:
+            self.command[k], self.flight_state[k] = step.command[0], step.flight_state[0]
+
+    def finish(self, onboard: Onboard, stale: np.ndarray, period_s: float) -> Recording:
+        sensing: dict = {'mode': 'ideal'}
+        if onboard.estimator is not None:
+            rejected = {k: int(v[0]) for k, v in onboard.estimator.rejected.items()}
+            sensing = {'mode': 'realistic', 'stale_s': float(stale[0] * period_s),
+                       'rejected': rejected}
+        events = [e for e in onboard.flight.events if e.vehicle == 0]
+        return Recording(self.t, self.state, ReferenceSample.of(self.reference), self.command,
+                         sensing, self.flight_state, events)

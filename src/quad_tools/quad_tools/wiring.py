@@ -66,7 +66,7 @@ def nodes(scenario: Scenario, scenario_file: Path, bag: Path, lockstep: bool = T
         NodeSpec('quad_mocap_bridge', 'quad_mocap_bridge', 'bridge_node',
                  {'body': 'quad', **sim_time, **_mocap_source(scenario)}),
         NodeSpec('quad_smc', 'quad_smc', 'smc_node',
-                 {'scenario': path, 'trigger': 'sample', 'initial_state': 'mission',
+                 {'scenario': path, 'trigger': 'sample', 'initial_state': 'scenario',
                   'telemetry_every': TELEMETRY_EVERY,
                   'state_source': 'ground_truth' if ideal else 'estimator',
                   'initialize_from_truth': not ideal, **sim_time}),

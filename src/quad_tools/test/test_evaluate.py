@@ -206,13 +206,13 @@ def test_every_column_lands_where_the_runner_keeps_it(full):
     np.testing.assert_allclose(rec.ref_yaw, ref_yaw, atol=1e-12)
     np.testing.assert_allclose(rec.velocity, np.tile([0.1, 0.2, 0.3], (N, 1)))
     np.testing.assert_allclose(rec.euler[:, :2], np.tile([ROLL, PITCH], (N, 1)), atol=1e-12)
-    np.testing.assert_allclose(rec.state[:, 9:12],
+    np.testing.assert_allclose(rec.state['euler_rate'],
                                np.tile(euler_rates_from_body(ROLL, PITCH, *BODY_RATE), (N, 1)),
                                atol=1e-9)
     k = np.arange(N)[:, None]
     voltage = np.array([1.0, 2.0, 3.0, 4.0]) + 0.001 * k
     np.testing.assert_allclose(rec.voltage, voltage)  # reordered by rotor name
-    np.testing.assert_allclose(rec.command[:, 4:8], 100 * voltage)
+    np.testing.assert_allclose(rec.command['rotor_speed'], 100 * voltage)
     np.testing.assert_allclose(rec.wrench, np.column_stack([10.0 + k[:, 0], *np.tile(
         [[0.1], [0.2], [0.3]], N)]))
     np.testing.assert_allclose(rec.attitude_setpoint, np.tile(ATTITUDE_SP, (N, 1)), atol=1e-12)
@@ -230,7 +230,7 @@ def test_settle_and_divergence(tmp_path):
     assert evaluate.evaluate_bag(bag).report['max_error_m'] == pytest.approx(0.5, abs=1e-12)
     far = write_bag(tmp_path / 'far', [(t, m) for t, m in flight_messages(n=50)])
     rec, _, _ = evaluate.load_recording(far)
-    rec.state[20, 0] += 1.5
+    rec.state['position'][20, 0] += 1.5
     assert evaluate.build_eval_report(rec, 'far', 0.5, 0.0, None)['diverged'] is True
     with pytest.raises(EvalError, match='settle_s'):
         evaluate.evaluate_bag(bag, settle_s=N / RATE_HZ)
@@ -324,7 +324,7 @@ def test_pose_stamped_is_held_and_differentiated(tmp_path):
     np.testing.assert_allclose(rec.position[:, 0], (held - T0) / 1e9, atol=1e-15)
     np.testing.assert_allclose(rec.error, (ref_ns[1:] - held) / 1e9, atol=1e-12)
     np.testing.assert_allclose(rec.velocity, np.tile([1.0, 0.0, 0.0], (199, 1)), atol=1e-9)
-    np.testing.assert_allclose(rec.state[:, 9:12], np.tile([0.0, 0.0, 0.2], (199, 1)),
+    np.testing.assert_allclose(rec.state['euler_rate'], np.tile([0.0, 0.0, 0.2], (199, 1)),
                                atol=1e-9)
     assert ev.report['max_error_m'] == pytest.approx(np.max((ref_ns[1:] - held) / 1e9), abs=1e-12)
     assert ev.report['max_error_m'] < 1 / 120

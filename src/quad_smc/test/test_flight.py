@@ -1,0 +1,166 @@
+"""The flight manager of N vehicles (states, commands, failsafes, references, land detector)
+and the onboard stack around it, as the runner, the campaign and smc_node fly it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from quad_core.config import ConfigError, parse
+from quad_core.types import REFERENCE, VehicleState
+from quad_smc.flight import (
+    STATES,
+    FlightConfig,
+    FlightManager,
+    FlightPlan,
+    FlightState,
+    Mission,
+)
+from quad_smc.onboard import Onboard
+from quad_smc.scenario import SmcScenario
+from quad_smc.trajectory import HelixConfig, build_trajectory
+
+CONFIG = Path(__file__).resolve().parents[3] / 'config'
+CFG = FlightConfig()
+HELIX = build_trajectory(HelixConfig())
+
+
+def states(*rows) -> VehicleState:
+    """N vehicles at (position, velocity, yaw), level and still."""
+    pos = np.array([r[0] for r in rows], dtype=float)
+    vel = np.array([r[1] for r in rows], dtype=float)
+    euler = np.zeros((len(rows), 3))
+    euler[:, 2] = [r[2] for r in rows]
+    return VehicleState(pos, vel, euler, np.zeros((len(rows), 3)))
+
+
+def step(fm: FlightManager, t: float, s: VehicleState, age) -> tuple[np.ndarray, np.ndarray]:
+    ref = np.empty(fm.n, REFERENCE)
+    active = fm.step(t, s, np.broadcast_to(np.asarray(age, dtype=float), (fm.n,)).copy(), ref)
+    return active, ref
+
+
+def names(fm: FlightManager) -> list[str]:
+    return [STATES[c].value for c in fm.states]
+
+
+def test_commands_move_between_states_and_say_why_not():
+    fm = FlightManager(CFG, Mission(HELIX))
+    here, yaw = np.zeros((1, 3)), np.zeros(1)
+    assert fm.command('takeoff', 0.0, here, yaw)[1] == 'takeoff is not allowed in state disarmed'
+    assert fm.command('fly', 0.0, here, yaw)[1] == "unknown command 'fly'"
+    for name, after in (('arm', 'armed'), ('takeoff', 'takeoff'), ('start_mission', 'mission'),
+                        ('hold', 'hold'), ('land', 'land'), ('kill', 'disarmed')):
+        accepted, why = fm.command(name, 1.0, here, yaw)
+        assert accepted[0] and why == f'{name}: now {after}'
+    assert [(e.before, e.after) for e in fm.events] == [
+        ('disarmed', 'armed'), ('armed', 'takeoff'), ('takeoff', 'mission'),
+        ('mission', 'hold'), ('hold', 'land'), ('land', 'disarmed')]
+
+
+def test_each_vehicle_of_a_batch_has_its_own_failsafe():
+    fm = FlightManager(CFG, Mission(HELIX), n=4, initial=FlightState.MISSION)
+    s = states(((1.0, 0, 1), (0, 0, 0), 0.0), ((1.0, 0, 1), (0, 0, 0), 0.0),
+               ((60.0, 0, 1), (0, 0, 0), 0.0), ((1.0, 0, 1), (0, 0, 0), 0.5))
+    active, ref = step(fm, 1.0, s, [0.01, 0.2, 0.01, 3.0])
+    assert names(fm) == ['mission', 'hold', 'land', 'land']
+    assert [e.reason for e in fm.events] == ['pose stale', 'geofence', 'pose lost']
+    assert [e.vehicle for e in fm.events] == [1, 2, 3]
+    assert active.all()
+    want = HELIX.sample(1.0)
+    np.testing.assert_allclose(ref['position'][0], want.position[0])  # the mission at t − 0
+    np.testing.assert_allclose(ref['position'][1], [1.0, 0.0, 1.0])  # hold where it was
+    assert ref['yaw'][3] == 0.5
+
+
+def test_a_landing_descends_and_the_land_detector_stops_the_motors():
+    fm = FlightManager(CFG, Mission(HELIX), initial=FlightState.ARMED)
+    s = states(((0.0, 0.0, 1.0), (0, 0, 0), 0.2))
+    fm.command('takeoff', 0.0, s.position, s.euler[:, 2])
+    fm.command('land', 0.0, s.position, s.euler[:, 2])
+    active, ref = step(fm, 1.0, s, 0.0)
+    assert active[0] and ref['position'][0, 2] == pytest.approx(1.0 - CFG.land_speed_m_s)
+    assert ref['velocity'][0, 2] == -CFG.land_speed_m_s
+    _, ref = step(fm, 10.0, s, 0.0)
+    assert ref['position'][0, 2] == -0.2 and ref['velocity'][0, 2] == 0.0  # below the ground
+    down = states(((0.0, 0.0, 0.01), (0, 0, -0.1), 0.2))
+    active, ref = step(fm, 10.5, down, 0.0)
+    assert not active[0] and fm.state == FlightState.DISARMED
+    assert fm.events[-1].reason == 'landed'
+    np.testing.assert_allclose(ref['position'][0], down.position[0])  # motors off: where it is
+
+
+def test_takeoff_is_the_minimum_jerk_climb_to_the_takeoff_altitude():
+    fm = FlightManager(CFG, Mission(HELIX), initial=FlightState.ARMED)
+    fm.command('takeoff', 2.0, np.array([[0.5, 0.0, 0.1]]), np.array([0.3]))
+    s = states(((0.5, 0.0, 0.1), (0, 0, 0), 0.3))
+    heights = [step(fm, 2.0 + f * CFG.takeoff_duration_s, s, 0.0)[1]['position'][0, 2]
+               for f in (0.0, 0.5, 1.0, 2.0)]
+    assert heights == pytest.approx([0.1, 0.1 + 0.5 * (CFG.takeoff_altitude_m - 0.1),
+                                     CFG.takeoff_altitude_m, CFG.takeoff_altitude_m])
+
+
+def test_no_state_yet_keeps_the_motors_off_and_the_flight_state():
+    fm = FlightManager(CFG, Mission(HELIX), initial=FlightState.MISSION)
+    active, _ = step(fm, 0.5, states(((0, 0, 0), (0, 0, 0), 0.0)), np.inf)
+    assert not active[0] and fm.state == FlightState.MISSION and not fm.events
+
+
+def test_the_tabulated_mission_is_the_sampled_one_on_its_grid():
+    table, sampled = Mission(HELIX, 0.002, 4.0), Mission(HELIX)
+    for elapsed in (0.0, 0.002, 1.5, 3.998, 4.0):
+        rows, index = table.rows([elapsed])
+        ref, at = sampled.rows([elapsed])
+        for name in REFERENCE.names:
+            np.testing.assert_allclose(rows[index[0]][name], ref[at[0]][name], rtol=1e-12,
+                                       atol=1e-15)
+    # Off the grid or past its end it samples.
+    rows, index = table.rows([0.0013, 9.0])
+    np.testing.assert_allclose(rows[index[1]]['position'], HELIX.sample(9.0).position[0])
+
+
+def test_a_flight_plan_is_validated():
+    plan = parse(FlightPlan, {'initial_state': 'disarmed', 'commands': [
+        {'t_s': 0.5, 'command': 'arm'}, {'t_s': 1.0, 'command': 'takeoff'}]}, 'x.yaml',
+        'flight_plan')
+    assert [c.command for c in plan.commands] == ['arm', 'takeoff']
+    with pytest.raises(ConfigError, match=r'flight_plan.commands\[0\].command'):
+        parse(FlightPlan, {'commands': [{'t_s': 0.5, 'command': 'fly'}]}, 'x.yaml',
+              'flight_plan')
+    with pytest.raises(ConfigError, match='time order'):
+        parse(FlightPlan, {'commands': [{'t_s': 2.0, 'command': 'arm'},
+                                        {'t_s': 1.0, 'command': 'takeoff'}]}, 'x.yaml',
+              'flight_plan')
+
+
+def onboard(n: int, plan: FlightPlan) -> Onboard:
+    scenario = parse(SmcScenario, {
+        'airframe': str(CONFIG / 'airframes' / 'pelican.yaml'),
+        'controller': str(CONFIG / 'controllers' / 'pelican_robust.yaml'),
+        'duration_s': 10.0, 'trajectory': {'type': 'hover', 'position': [0.0, 0.0, 1.0]}},
+        'scenario.yaml')
+    return Onboard(scenario, CFG, False, plan, n)
+
+
+def test_the_onboard_stack_runs_its_flight_plan_at_the_stamps():
+    plan = FlightPlan('disarmed', tuple(parse(FlightPlan, {'commands': [
+        {'t_s': 0.1, 'command': 'arm'}, {'t_s': 0.2, 'command': 'takeoff'}]}, 'x.yaml',
+        'flight_plan').commands))
+    ob = onboard(2, plan)
+    ob.warm_up()
+    ground = states(((0, 0, 0), (0, 0, 0), 0.0), ((1.0, 0, 0), (0, 0, 0), 0.0))
+    seen = []
+    for k in range(30):
+        ob.on_truth(k * 0.01, ground)
+        out = ob.step(k * 0.01)
+        seen.append((STATES[out.flight_state[0]].value, bool(out.active[0])))
+        assert np.all(np.isfinite(out.command['voltage']))
+    assert seen[9] == ('disarmed', False) and seen[10] == ('armed', False)
+    assert seen[20] == ('takeoff', True)
+    assert [(e.t, e.vehicle, e.after) for e in ob.flight.events] == [
+        (0.1, 0, 'armed'), (0.1, 1, 'armed'), (0.2, 0, 'takeoff'), (0.2, 1, 'takeoff')]
+    # Each vehicle took off from where it stood.
+    np.testing.assert_allclose(out.reference['position'][:, 0], [0.0, 1.0])
+    assert np.all(out.command['thrust'] > 0.0)
