@@ -2,6 +2,9 @@
 
 Measures, in one process:
 
+Both fly the onboard stack the vehicle flies (``quad_smc.onboard.Onboard``: the flight manager
+with its failsafes and the SMC, one compiled call per control step).
+
 a. One vehicle, ``rigid_body`` plant (RK4) and the SMC, both at 1 kHz, on the paper's helix:
    the real-time factor (simulated s / wall s, target >= 20x) and the wall time per step,
    against two baselines timed in the same run: a Python loop calling a trivial numba function

@@ -139,5 +139,6 @@ class Controller(Protocol):
     def update(self, t: float, state: VehicleState, ref: np.ndarray,
                active: np.ndarray) -> np.ndarray:
         """One control step at time t (s) from the state and the (N,) :data:`REFERENCE`
-        records; (N,) :data:`COMMAND` records. Vehicles where the (N,) mask ``active`` is false
-        get their motors off and keep their internal state."""
+        records; (N,) :data:`COMMAND` records, the controller's own, valid until its next step
+        (copy them to keep them). Vehicles where the (N,) mask ``active`` is false get their
+        motors off and keep their internal state."""

@@ -317,10 +317,12 @@ class SensorSuite:
 
     def next_time(self) -> float:
         """When the next sample is captured or a held one delivered, s."""
-        times = [self._imu_clock.next, self._mocap_clock.next]
-        times += [q[0].arrival for q in (self._queue,) if q]
-        times += [q[0][0] for q in (self._imu_queue,) if q]
-        return min(times)
+        t = min(self._imu_clock.next, self._mocap_clock.next)
+        if self._queue:
+            t = min(t, self._queue[0].arrival)
+        if self._imu_queue:
+            t = min(t, self._imu_queue[0][0])
+        return t
 
     def step(self, t: float, x: np.ndarray) -> Readings:
         """The IMU samples and mocap frames delivered by time t (a sample due now is captured

@@ -69,23 +69,32 @@ def load_preset(name_or_path: str | Path) -> SmcPreset:
     return config.load(SmcPreset, config.resolve(str(name_or_path), 'controllers'))
 
 
-class SlidingModeController:
-    """The paper's SMC for a batch of vehicles sharing one nominal model."""
+class KernelController:
+    """A controller whose law is a numba kernel over a batch: parameters, per-vehicle memory
+    and its COMMAND records, alone (:meth:`update`) or in the flight manager's kernel
+    (:attr:`fused`). Subclasses name their kernels and memory record."""
 
-    def __init__(self, name: str, params: np.ndarray, rotors: np.ndarray, check: dict) -> None:
+    #: Per-vehicle memory record.
+    MEMORY: np.dtype
+    #: (serial, parallel) builds of the law alone and of the flight manager's step with it.
+    CONTROL: tuple
+    FLY: tuple
+
+    def __init__(self, name: str, params: np.ndarray, rotors: np.ndarray) -> None:
         self.name = name
-        #: The (1,) :data:`quad_smc.smc.PARAMS` record.
+        #: The (1,) parameter record of the law.
         self.params = params
         #: The (1,) :data:`quad_core.mixer.ROTORS` record.
         self.rotors = rotors
-        #: Per channel: configured β, its eq. (13) bound and whether it holds.
-        self.gain_check = check
         self.reset(1)
 
     def reset(self, n: int) -> None:
-        """Clear the command filters and super-twisting integrals for n vehicles."""
-        self.memory = np.zeros(n, smc.MEMORY)
-        self._run = smc.control_parallel if n >= PARALLEL_FROM else smc.control_serial
+        """Clear the filters and integrals of n vehicles."""
+        self.memory = np.zeros(n, self.MEMORY)
+        #: The newest COMMAND records (valid until the next step).
+        self.command = np.empty(n, COMMAND)
+        parallel = int(n >= PARALLEL_FROM)
+        self._control, self._fly = self.CONTROL[parallel], self.FLY[parallel]
 
     def restart(self, rows: np.ndarray) -> None:
         """Start the filters and integrals of these vehicles afresh at their next step."""
@@ -93,11 +102,30 @@ class SlidingModeController:
 
     def update(self, t: float, state: VehicleState, ref: np.ndarray,
                active: np.ndarray) -> np.ndarray:
-        """One control step at t, each vehicle on its own reference record."""
-        out = np.empty(self.memory.shape[0], COMMAND)
-        self._run(self.params, self.rotors, t, state.position, state.velocity, state.euler,
-                  state.euler_rate, ref, active, self.memory, out)
-        return out
+        """One control step at t, each vehicle on its own reference record; the records are
+        this controller's, valid until its next step."""
+        self._control(self.params, self.rotors, t, state.position, state.velocity, state.euler,
+                      state.euler_rate, ref, active, self.memory, self.command)
+        return self.command
+
+    @property
+    def fused(self) -> tuple:
+        """This law in the flight manager's kernel (:data:`quad_smc.flight.Fused`), writing
+        :attr:`command`; valid until the next :meth:`reset`."""
+        return self._fly, (self.params, self.rotors, self.memory, self.command)
+
+
+class SlidingModeController(KernelController):
+    """The paper's SMC for a batch of vehicles sharing one nominal model."""
+
+    MEMORY = smc.MEMORY
+    CONTROL = (smc.control_serial, smc.control_parallel)
+    FLY = (smc.fly_serial, smc.fly_parallel)
+
+    def __init__(self, name: str, params: np.ndarray, rotors: np.ndarray, check: dict) -> None:
+        super().__init__(name, params, rotors)
+        #: Per channel: configured β, its eq. (13) bound and whether it holds.
+        self.gain_check = check
 
 
 def pack_params(preset: SmcPreset, nominal: Airframe, beta: np.ndarray,

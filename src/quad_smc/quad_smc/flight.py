@@ -237,28 +237,40 @@ def track(p, m, table, rows, t: float, pos, yaw: float, ref) -> bool:
     return True
 
 
+@njit(cache=True)
+def vehicle_step(p, m, table, rows, t: float, pos, vel, euler, pose_age: float, ref,
+                 log) -> bool:
+    """One vehicle's failsafes, land detector and reference at t (``ref``); whether its motors
+    run. Each change is logged as (reason, state before) in ``log`` (2, 2), 0 if none. With no
+    state yet (no pose) its motors stay off and its flight state unchanged."""
+    log[0, 0] = log[1, 0] = 0
+    if not math.isfinite(pose_age):
+        _hold(ref, pos, euler[2])
+        return False
+    log[0, 1] = m.state
+    log[0, 0] = failsafe(p, m, t, pos, euler[2], pose_age)
+    log[1, 1] = m.state
+    if m.state == LAND and landed(p, pos, vel):
+        _go(m, DISARMED, t, pos, m.yaw)
+        log[1, 0] = LANDED
+    return track(p, m, table, rows, t, pos, euler[2], ref)
+
+
+@njit(cache=True)
+def changes(log) -> int:
+    """How many changes one vehicle's step logged."""
+    return (log[0, 0] != 0) + (log[1, 0] != 0)
+
+
 def _step_batch(p, memory, table, rows, t: float, pos, vel, euler, pose_age, ref, active,
                 log) -> int:
-    """Failsafes, the land detector, then the reference of every vehicle; (reason, state
-    before) of each change into ``log`` (N, 2, 2); the number of changes. A vehicle with no
-    state yet (no pose) keeps its motors off and its flight state."""
-    changes = 0
+    """:func:`vehicle_step` for every vehicle; how many changes they logged."""
+    count = 0
     for i in prange(pos.shape[0]):
-        m = memory[i]
-        log[i, 0, 0] = log[i, 1, 0] = 0
-        if not math.isfinite(pose_age[i]):
-            active[i] = False
-            _hold(ref[i], pos[i], euler[i, 2])
-            continue
-        log[i, 0, 1] = m.state
-        log[i, 0, 0] = failsafe(p[0], m, t, pos[i], euler[i, 2], pose_age[i])
-        log[i, 1, 1] = m.state
-        if m.state == LAND and landed(p[0], pos[i], vel[i]):
-            _go(m, DISARMED, t, pos[i], m.yaw)
-            log[i, 1, 0] = LANDED
-        active[i] = track(p[0], m, table, rows, t, pos[i], euler[i, 2], ref[i])
-        changes += (log[i, 0, 0] != 0) + (log[i, 1, 0] != 0)
-    return changes
+        active[i] = vehicle_step(p[0], memory[i], table, rows, t, pos[i], vel[i], euler[i],
+                                 pose_age[i], ref[i], log[i])
+        count += changes(log[i])
+    return count
 
 
 _step_serial, _step_parallel = serial_and_parallel(_step_batch)
@@ -296,22 +308,33 @@ class Mission:
                                          * period_s).records() if period_s else None)
         self._rows = np.zeros(1, np.int64)
 
-    def rows(self, elapsed: list[float]) -> tuple[np.ndarray, np.ndarray]:
-        """(table, row per elapsed time): the records of the mission at each elapsed time are
-        ``table[row[k]]``."""
-        if len(self._rows) != len(elapsed):
-            self._rows = np.zeros(len(elapsed), np.int64)
-        if self._table is not None:
-            for k, e in enumerate(elapsed):
-                row = round(e / self._period)
-                if not (0 <= row < len(self._table)
-                        and abs(e - row * self._period) <= self.ON_GRID_S):
+    def rows(self, t: float, epochs: list[float]) -> tuple[np.ndarray, np.ndarray]:
+        """(table, row per epoch): the mission's record at t for a vehicle that started it at
+        ``epochs[k]`` is ``table[row[k]]``. The arrays are this mission's, valid until its next
+        call."""
+        if len(self._rows) != len(epochs):
+            self._rows = np.zeros(len(epochs), np.int64)
+        table, rows = self._table, self._rows
+        if table is not None:
+            for k, epoch in enumerate(epochs):  # on the grid: looked up
+                steps = (t - epoch) / self._period
+                row = round(steps)
+                if not (0 <= row < len(table)
+                        and abs(steps - row) * self._period <= self.ON_GRID_S):
                     break
-                self._rows[k] = row
+                rows[k] = row
             else:
-                return self._table, self._rows
-        self._rows[:] = np.arange(len(elapsed))
-        return self.trajectory.sample(np.asarray(elapsed)).records(), self._rows
+                return table, rows
+        rows[:] = np.arange(len(epochs))
+        return self.trajectory.sample(t - np.asarray(epochs)).records(), rows
+
+
+#: A controller's step fused into the flight manager's kernel, as
+#: (kernel, its trailing arguments): one compiled call per step for the SMC and the PID.
+#: The kernel takes the arguments of :func:`_step_batch` with the Euler rates after the Euler
+#: angles, runs :func:`vehicle_step` and then the law for every vehicle, and returns how many
+#: changes of flight state were logged.
+Fused = tuple
 
 
 # --- the manager ---------------------------------------------------------------------------------
@@ -331,6 +354,7 @@ class FlightManager:
         #: Every change of state, in order.
         self.events: list[Transition] = []
         self._log = np.zeros((n, 2, 2), np.int64)
+        self._active = np.empty(n, np.bool_)
         parallel = n >= PARALLEL_FROM
         self._step = _step_parallel if parallel else _step_serial
         self._track = _track_parallel if parallel else _track_serial
@@ -376,21 +400,29 @@ class FlightManager:
             return accepted, f'{name}: now {target.value}'
         return accepted, f'{name} is not allowed in state {STATES[before[0]].value}'
 
-    def step(self, t: float, state: VehicleState, pose_age: np.ndarray,
-             ref: np.ndarray) -> np.ndarray:
+    def step(self, t: float, state: VehicleState, pose_age: np.ndarray, ref: np.ndarray,
+             law: Fused | None = None) -> np.ndarray:
         """Failsafes, then the reference each vehicle tracks now into the (N,) REFERENCE
-        records ``ref``; (N,) whether its motors run."""
-        table, rows = self.mission.rows([t - e for e in self.epochs])
-        active = np.empty(self.n, np.bool_)
-        if self._step(self._params, self.memory, table, rows, t, state.position,
-                      state.velocity, state.euler, pose_age, ref, active, self._log):
+        records ``ref``; (N,) whether its motors run (this manager's array, valid until its
+        next step). With ``law``, a controller's step runs in the same kernel."""
+        table, rows = self.mission.rows(t, self.epochs)
+        if law is None:
+            count = self._step(self._params, self.memory, table, rows, t, state.position,
+                               state.velocity, state.euler, pose_age, ref, self._active,
+                               self._log)
+        else:
+            kernel, law_args = law
+            count = kernel(self._params, self.memory, table, rows, t, state.position,
+                           state.velocity, state.euler, state.euler_rate, pose_age, ref,
+                           self._active, self._log, *law_args)
+        if count:
             self._record(t)
-        return active
+        return self._active
 
     def reference(self, t: float, state: VehicleState, ref: np.ndarray) -> None:
         """The reference each vehicle tracks at t into ``ref``, its flight state unchanged
         (what a recording compares against between two steps)."""
-        table, rows = self.mission.rows([t - e for e in self.epochs])
+        table, rows = self.mission.rows(t, self.epochs)
         self._track(self._params, self.memory, table, rows, t, state.position, state.euler,
                     ref)
 

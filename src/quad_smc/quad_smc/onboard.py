@@ -16,7 +16,13 @@ from quad_core.airframe import Airframe, load_airframe
 from quad_core.types import REFERENCE, Controller, VehicleState
 from quad_smc.controllers import build_controller, load_controller
 from quad_smc.estimator import StateEstimator
-from quad_smc.flight import FlightConfig, FlightManager, FlightPlan, FlightState, Mission
+from quad_smc.flight import (
+    FlightConfig,
+    FlightManager,
+    FlightPlan,
+    FlightState,
+    Mission,
+)
 from quad_smc.scenario import SmcScenario
 from quad_smc.trajectory import Trajectory, build_trajectory
 
@@ -51,6 +57,12 @@ def build_law(scenario: SmcScenario) -> Law:
     return Law(nominal, trajectory, controller)
 
 
+def _rows(values: np.ndarray) -> np.ndarray:
+    """One vehicle's (k,) values as the (1, k) rows of a batch; a batch's rows as they are."""
+    values = np.asarray(values)
+    return values[None, :] if values.ndim == 1 else values
+
+
 @dataclass
 class Step:
     """One control step's output for N vehicles."""
@@ -68,6 +80,7 @@ class Step:
     flight_state: np.ndarray
 
 
+
 class Onboard:
     """Estimator (or ground truth), flight manager with its failsafes, and controller, for N
     vehicles. ``plan`` sets the flight state at start and the operator commands run at their
@@ -82,12 +95,17 @@ class Onboard:
         self.controller.reset(n)
         self.flight = FlightManager(flight, mission or Mission(self.law.trajectory), n,
                                     FlightState(plan.initial_state))
+        #: Whether the controller's step runs in the flight manager's kernel.
+        self._fused = hasattr(self.controller, 'fused')
         self.commands = list(plan.commands)
         self.estimator = (StateEstimator(scenario.estimator, n, self.law.nominal.gravity_m_s2)
                           if use_estimator else None)
         nan = np.full((n, 3), np.nan)
         self.truth = VehicleState(nan, nan, nan, nan)
         self.truth_t = -np.inf
+        self._age = np.empty(n)
+        self._ref = np.empty(n, REFERENCE)
+        self._states = self.flight.memory['state']
 
     def warm_up(self) -> None:
         """Load the compiled kernels now, so the first real step is not late (lockstep)."""
@@ -112,13 +130,12 @@ class Onboard:
         """Mocap poses captured at ``stamp``: (N, 3) positions, (N, 4) quaternions (one
         vehicle: (3,), (4,)); rows with ``valid`` false were not delivered."""
         if self.estimator is not None:
-            self.estimator.mocap(stamp, np.reshape(position, (self.n, 3)),
-                                 np.reshape(quaternion, (self.n, 4)), valid)
+            self.estimator.mocap(stamp, _rows(position), _rows(quaternion), valid)
 
     def on_imu(self, t: float, gyro: np.ndarray, accel: np.ndarray) -> None:
         """An IMU sample at t: (N, 3) body rates and specific forces (one vehicle: (3,))."""
         if self.estimator is not None:
-            self.estimator.imu(t, np.reshape(gyro, (self.n, 3)), np.reshape(accel, (self.n, 3)))
+            self.estimator.imu(t, _rows(gyro), _rows(accel))
 
     def on_truth(self, t: float, state: VehicleState) -> None:
         """Ground truth, for simulation without the estimator."""
@@ -128,7 +145,8 @@ class Onboard:
         """(N,) seconds since the last pose (estimator) or ground truth; inf before the first."""
         if self.estimator is not None:
             return self.estimator.pose_age_s
-        return np.full(self.n, t - self.truth_t)
+        self._age[:] = t - self.truth_t
+        return self._age
 
     def state(self) -> VehicleState:
         """The state the controller flies on (NaN before there is one)."""
@@ -151,11 +169,16 @@ class Onboard:
 
     def step(self, t: float) -> Step:
         """The scripted commands due, the failsafes, the reference and the command for time t;
-        motors off until a first state is known."""
+        motors off until a first state is known. The step's arrays are this stack's, valid
+        until its next step."""
         while self.commands and self.commands[0].t_s <= t + DUE_EPS_S:
             self.command(self.commands.pop(0).command, t)
-        state = self.state()
-        ref = np.empty(self.n, REFERENCE)
-        active = self.flight.step(t, state, self.pose_age(t), ref)
-        cmd = self.controller.update(t, state, ref, active)
-        return Step(t, state, ref, cmd, active, self.flight.states.copy())
+        state = self.truth if self.estimator is None else self.estimator.state()
+        if self._fused:  # one compiled call: the flight manager's kernel runs the law too
+            active = self.flight.step(t, state, self.pose_age(t), self._ref,
+                                      self.controller.fused)
+            cmd = self.controller.command
+        else:
+            active = self.flight.step(t, state, self.pose_age(t), self._ref)
+            cmd = self.controller.update(t, state, self._ref, active)
+        return Step(t, state, self._ref, cmd, active, self._states)

@@ -40,10 +40,8 @@ from quad_core.config import spec
 from quad_core.jit import control_dt, finite_state, motors_off, serial_and_parallel
 from quad_core.mixer import allocation, limiter, rotor_params, write_rotors
 from quad_core.rotation import body_rates_from_euler, quat_from_euler
-from quad_core.types import COMMAND, VehicleState
-
-#: Batches at least this large run on all cores.
-PARALLEL_FROM = 64
+from quad_smc.controller import KernelController
+from quad_smc.flight import changes, vehicle_step
 
 _GAIN = {'low': 0.0, 'high': 1e4, 'length': 3}
 
@@ -252,10 +250,12 @@ def attitude_stage(p, mem, euler, euler_rate, roll_d: float, pitch_d: float, ref
 
 
 @njit(cache=True)
-def control_step(p, rotors, t: float, pos, vel, euler, euler_rate, ref, mem, out) -> None:
+def control_step(p, rotors, t: float, pos, vel, euler, euler_rate, ref, mem, out,
+                 active: bool) -> None:
     """One vehicle, one control step at time t, into its COMMAND record (no sliding surfaces:
-    NaN). A non-finite state gives 0 V and leaves the integrals and filters untouched."""
-    if not finite_state(pos, vel, euler, euler_rate):
+    NaN). An inactive vehicle or a non-finite state gives 0 V and leaves the integrals and
+    filters untouched."""
+    if not (active and finite_state(pos, vel, euler, euler_rate)):
         motors_off(out)
         return
     dt, restart = control_dt(mem.t, mem.started, t, p.max_step)
@@ -283,43 +283,33 @@ def control_step(p, rotors, t: float, pos, vel, euler, euler_rate, ref, mem, out
 
 def _control_batch(p, rotors, t: float, pos, vel, euler, rates, ref, active, mem, out) -> None:
     for i in prange(pos.shape[0]):
-        if active[i]:
-            control_step(p[0], rotors[0], t, pos[i], vel[i], euler[i], rates[i], ref[i], mem[i],
-                         out[i])
-        else:
-            motors_off(out[i])
+        control_step(p[0], rotors[0], t, pos[i], vel[i], euler[i], rates[i], ref[i], mem[i],
+                     out[i], active[i])
+
+
+def _fly_batch(fp, fmem, table, rows, t: float, pos, vel, euler, rates, pose_age, ref, active,
+               log, p, rotors, mem, out) -> int:
+    """The flight manager's step and then the cascade, for every vehicle, in one call."""
+    count = 0
+    for i in prange(pos.shape[0]):
+        active[i] = vehicle_step(fp[0], fmem[i], table, rows, t, pos[i], vel[i], euler[i],
+                                 pose_age[i], ref[i], log[i])
+        count += changes(log[i])
+        control_step(p[0], rotors[0], t, pos[i], vel[i], euler[i], rates[i], ref[i], mem[i],
+                     out[i], active[i])
+    return count
 
 
 control_serial, control_parallel = serial_and_parallel(_control_batch)
+fly_serial, fly_parallel = serial_and_parallel(_fly_batch)
 
 
-class CascadedPid:
+class CascadedPid(KernelController):
     """The cascade for a batch of vehicles sharing one nominal model."""
 
-    def __init__(self, name: str, params: np.ndarray, rotors: np.ndarray) -> None:
-        self.name = name
-        #: The (1,) :data:`PARAMS` record.
-        self.params = params
-        #: The (1,) :data:`quad_core.mixer.ROTORS` record.
-        self.rotors = rotors
-        self.reset(1)
-
-    def reset(self, n: int) -> None:
-        """Zero the integrals and derivative filters of n vehicles."""
-        self.memory = np.zeros(n, MEMORY)
-        self._run = control_parallel if n >= PARALLEL_FROM else control_serial
-
-    def restart(self, rows: np.ndarray) -> None:
-        """Start the integrals and filters of these vehicles afresh at their next step."""
-        self.memory['started'][rows] = False
-
-    def update(self, t: float, state: VehicleState, ref: np.ndarray,
-               active: np.ndarray) -> np.ndarray:
-        """One control step at t, each vehicle on its own reference record."""
-        out = np.empty(self.memory.shape[0], COMMAND)
-        self._run(self.params, self.rotors, t, state.position, state.velocity, state.euler,
-                  state.euler_rate, ref, active, self.memory, out)
-        return out
+    MEMORY = MEMORY
+    CONTROL = (control_serial, control_parallel)
+    FLY = (fly_serial, fly_parallel)
 
 
 def build_pid(cfg: PidConfig, nominal: Airframe, max_step_s: float) -> CascadedPid:

@@ -31,6 +31,7 @@ from quad_core.jit import control_dt, finite_state, motors_off, serial_and_paral
 from quad_core.mixer import allocation, limiter, write_rotors
 from quad_core.rotation import body_rates_from_euler, wrap_angle
 from quad_smc import differentiator
+from quad_smc.flight import changes, vehicle_step
 from quad_smc.reaching import SUPER_TWISTING, sign, switching_term
 
 F8 = np.float64
@@ -210,14 +211,15 @@ def _attitude_channel(p, mem, ch: int, e: float, de: float, accel_d: float, rate
 
 @njit(cache=True)
 def control_step(p, rotors, t: float, pos, vel, euler, rates, ref, mem, out,
-                 dt0: float, phi0: tuple) -> None:
+                 dt0: float, phi0: tuple, active: bool) -> None:
     """One vehicle at time t through the five stages into its COMMAND record ``out``.
 
-    A non-finite state stops the motors and leaves the memory untouched, so one bad sample
-    does not poison the commands that follow it. ``phi0`` is Φ(``dt0``), shared by the vehicles
-    of a batch whose step is ``dt0``.
+    An inactive vehicle (motors off by the flight manager) or a non-finite state stops the
+    motors and leaves the memory untouched, so one bad sample does not poison the commands
+    that follow it. ``phi0`` is Φ(``dt0``), shared by the vehicles of a batch whose step is
+    ``dt0``.
     """
-    if not finite_state(pos, vel, euler, rates):
+    if not (active and finite_state(pos, vel, euler, rates)):
         motors_off(out)
         return
     dt, restart = control_dt(mem.t, mem.started, t, p.max_step)
@@ -242,16 +244,30 @@ def control_step(p, rotors, t: float, pos, vel, euler, rates, ref, mem, out,
 
 
 def _control_batch(p, rotors, t: float, pos, vel, euler, rates, ref, active, mem, out) -> None:
-    """Every vehicle of a batch; inactive ones (motors off by the flight manager) keep their
-    memory."""
+    """Every vehicle of a batch on its reference; inactive ones (motors off by the flight
+    manager) keep their memory."""
     dt0, _ = control_dt(mem[0].t, mem[0].started, t, p[0].max_step)
     phi0 = differentiator.transition(p[0].filter_frequency, p[0].filter_damping, dt0)
+    for i in prange(pos.shape[0]):  # records are taken inside: numba's parfors copy them wrongly
+        control_step(p[0], rotors[0], t, pos[i], vel[i], euler[i], rates[i], ref[i], mem[i],
+                     out[i], dt0, phi0, active[i])
+
+
+def _fly_batch(fp, fmem, table, rows, t: float, pos, vel, euler, rates, pose_age, ref, active,
+               log, p, rotors, mem, out) -> int:
+    """The flight manager's step (quad_smc.flight.vehicle_step) and then the law, for every
+    vehicle, in one call; how many changes of flight state were logged."""
+    dt0, _ = control_dt(mem[0].t, mem[0].started, t, p[0].max_step)
+    phi0 = differentiator.transition(p[0].filter_frequency, p[0].filter_damping, dt0)
+    count = 0
     for i in prange(pos.shape[0]):
-        if active[i]:  # records are taken inside the loop: numba's parfors copy them wrongly
-            control_step(p[0], rotors[0], t, pos[i], vel[i], euler[i], rates[i], ref[i], mem[i],
-                         out[i], dt0, phi0)
-        else:
-            motors_off(out[i])
+        active[i] = vehicle_step(fp[0], fmem[i], table, rows, t, pos[i], vel[i], euler[i],
+                                 pose_age[i], ref[i], log[i])
+        count += changes(log[i])
+        control_step(p[0], rotors[0], t, pos[i], vel[i], euler[i], rates[i], ref[i], mem[i],
+                     out[i], dt0, phi0, active[i])
+    return count
 
 
 control_serial, control_parallel = serial_and_parallel(_control_batch)
+fly_serial, fly_parallel = serial_and_parallel(_fly_batch)

@@ -141,7 +141,7 @@ def test_pid_batch_rows_are_independent():
                            for f in dataclasses.fields(VehicleState)))
     ctrl.reset(3)
     for k in range(3):
-        together = update(ctrl, k * 0.002, batch, reference())
+        together = update(ctrl, k * 0.002, batch, reference()).copy()
     for i, s in enumerate(states):
         ctrl.reset(1)
         for k in range(3):

@@ -111,13 +111,13 @@ def test_no_state_yet_keeps_the_motors_off_and_the_flight_state():
 def test_the_tabulated_mission_is_the_sampled_one_on_its_grid():
     table, sampled = Mission(HELIX, 0.002, 4.0), Mission(HELIX)
     for elapsed in (0.0, 0.002, 1.5, 3.998, 4.0):
-        rows, index = table.rows([elapsed])
-        ref, at = sampled.rows([elapsed])
+        rows, index = table.rows(elapsed + 2.0, [2.0])  # started at t = 2 s
+        ref, at = sampled.rows(elapsed + 2.0, [2.0])
         for name in REFERENCE.names:
             np.testing.assert_allclose(rows[index[0]][name], ref[at[0]][name], rtol=1e-12,
                                        atol=1e-15)
     # Off the grid or past its end it samples.
-    rows, index = table.rows([0.0013, 9.0])
+    rows, index = table.rows(9.0, [8.9987, 0.0])
     np.testing.assert_allclose(rows[index[1]]['position'], HELIX.sample(9.0).position[0])
 
 

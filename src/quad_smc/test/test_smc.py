@@ -192,9 +192,9 @@ def test_one_non_finite_sample_does_not_cut_the_motors_for_good():
     ref = hover_reference()
     hover = state(ref.position, [0, 0, 0], [0, 0, float(ref.yaw)], [0, 0, 0])
     glitch = state(ref.position, [math.nan, 0, 0], [0, 0, float(ref.yaw)], [0, 0, 0])
-    before = update(ctrl, 0.0, hover, ref)['voltage']
+    before = update(ctrl, 0.0, hover, ref)['voltage'].copy()
     update(ctrl, 1 / RATE_HZ, glitch, ref)
-    after = [update(ctrl, k / RATE_HZ, hover, ref)['voltage'] for k in range(2, 12)]
+    after = [update(ctrl, k / RATE_HZ, hover, ref)['voltage'].copy() for k in range(2, 12)]
     assert np.all(before > 0.0)
     assert np.all(np.isfinite(after[-1]))
     assert np.all(after[-1] > 0.0), f'motors still at {after[-1]} V ten steps after the glitch'
@@ -219,7 +219,7 @@ def run_batch(preset: SmcPreset, states: list[VehicleState]) -> np.ndarray:
     ctrl = controller(preset)
     ctrl.reset(states[0].position.shape[0])
     ref = hover_reference()
-    return np.stack([structured_to_unstructured(update(ctrl, k / RATE_HZ, s, ref))
+    return np.stack([structured_to_unstructured(update(ctrl, k / RATE_HZ, s, ref)).copy()
                      for k, s in enumerate(states)])
 
 
@@ -263,9 +263,9 @@ def test_reset_clears_the_filter_and_integral_state():
     ctrl = controller(p)
     ctrl.reset(2)
     ref = hover_reference()
-    first = [update(ctrl, k / RATE_HZ, s, ref)['torque'] for k, s in enumerate(states)]
+    first = [update(ctrl, k / RATE_HZ, s, ref)['torque'].copy() for k, s in enumerate(states)]
     ctrl.reset(2)
-    again = [update(ctrl, k / RATE_HZ, s, ref)['torque'] for k, s in enumerate(states)]
+    again = [update(ctrl, k / RATE_HZ, s, ref)['torque'].copy() for k, s in enumerate(states)]
     np.testing.assert_array_equal(np.stack(first), np.stack(again))
     # The state carries over between steps: the same input later gives a different command.
     assert not np.allclose(first[0], update(ctrl, 3 / RATE_HZ, states[0], ref)['torque'])

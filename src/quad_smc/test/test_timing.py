@@ -68,7 +68,7 @@ def test_one_long_step_is_exactly_many_short_ones_with_the_input_held(law, field
         ctrl.update(0.002, state(1.0), REF, ON)  # a new target: the filter moves
     for k in range(2, 11):
         many.update(0.002 * k, state(1.0), REF, ON)
-    final_one = one.update(0.022, state(0.5), REF, ON)
+    final_one = one.update(0.022, state(0.5), REF, ON).copy()
     final_many = many.update(0.022, state(0.5), REF, ON)
     for field in fields:
         got, want = one.memory[field][..., :3], many.memory[field][..., :3]
@@ -81,10 +81,10 @@ def test_one_long_step_is_exactly_many_short_ones_with_the_input_held(law, field
 def test_a_repeated_or_out_of_order_stamp_advances_nothing():
     for ctrl in (smc_controller(), pid_controller()):
         ctrl.update(0.0, state(0.0), REF, ON)
-        first = ctrl.update(0.004, state(1.0), REF, ON)
+        first = ctrl.update(0.004, state(1.0), REF, ON).copy()
         memory = ctrl.memory.copy()
-        again = ctrl.update(0.004, state(1.0), REF, ON)
-        older = ctrl.update(0.003, state(1.0), REF, ON)
+        again = ctrl.update(0.004, state(1.0), REF, ON).copy()
+        older = ctrl.update(0.003, state(1.0), REF, ON).copy()
         for later in (again, older):
             np.testing.assert_array_equal(structured_to_unstructured(later),
                                           structured_to_unstructured(first))

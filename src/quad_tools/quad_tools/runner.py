@@ -192,7 +192,8 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
                 plant.advance(x, voltage, tick * h, sensed - tick)
                 tick = sensed
                 step = _sensed(onboard, sensors, tick * h, x) or step
-                voltage = _voltage(step, voltage)
+                if step is not None:  # the newest command, held until the next
+                    voltage = step.command['voltage']
             plant.advance(x, voltage, tick * h, k * every - tick)
             tick, t = k * every, k * period
             truth = plant.observe(x)
@@ -202,7 +203,8 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
             else:
                 step = _sensed(onboard, sensors, t, x) or step
                 stale += onboard.estimator.stale
-            voltage = _voltage(step, voltage)
+            if step is not None:
+                voltage = step.command['voltage']
             # What each vehicle tracks now: the step's, or between two IMU samples the same
             # flight states' reference at t.
             ref = step.reference if step is not None and step.t == t else onboard.reference(t)
@@ -214,11 +216,6 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
     if rec is None:
         return metrics, None
     return metrics, rec.finish(onboard, stale, period)
-
-
-def _voltage(step: Step | None, held: np.ndarray) -> np.ndarray:
-    """The motor voltages of the newest step (held until the next)."""
-    return held if step is None else np.ascontiguousarray(step.command['voltage'])
 
 
 def _sensed(onboard: Onboard, sensors: SensorSuite, t: float, x: np.ndarray) -> Step | None:
