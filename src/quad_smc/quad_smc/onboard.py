@@ -155,8 +155,11 @@ class Onboard:
     def command(self, name: str, t: float) -> tuple[bool, str]:
         """An operator command at t (arm, takeoff, start_mission, hold, land, disarm, kill):
         whether the first vehicle accepted it, and why not."""
-        state = self.state()
-        accepted, why = self.flight.command(name, t, state.position, state.euler[:, 2])
+        state, known = self.state(), np.isfinite(self.pose_age(t))
+        # A vehicle with no state yet is anchored at the origin, heading 0.
+        position = np.where(known[:, None], state.position, 0.0)
+        yaw = np.where(known, state.euler[:, 2], 0.0)
+        accepted, why = self.flight.command(name, t, position, yaw)
         if name in RESTARTS:
             self.controller.restart(accepted)
         return bool(accepted[0]), why

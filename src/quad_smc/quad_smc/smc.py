@@ -102,7 +102,7 @@ def sliding_surface(e: float, de: float, lam: float) -> float:
 @njit(cache=True)
 def nominal_force(p, axis: int, accel_d: float, de: float, vel: float) -> float:
     """Eq. (9a)–(9c): F̂ = m̂ (ẍ_d − λ ė) + k̂ ẋ, with g added on z."""
-    g = p.gravity if axis == Z else 0.0
+    g = p.gravity if axis == Z else 0.0  # x: eq. (9a), y: eq. (9b), z: eq. (9c)
     return p.mass * (g + accel_d - p.lam[axis] * de) + p.drag[axis] * vel
 
 
@@ -113,10 +113,10 @@ def nominal_torque(p, channel: int, accel_d: float, de: float, rates) -> float:
     ix, iy, iz = p.inertia[0], p.inertia[1], p.inertia[2]
     lam = p.lam[channel]
     if channel == THETA:
-        return iy * (accel_d - lam * de) + (ix - iz) * dphi * dpsi  # (10a)
+        return iy * (accel_d - lam * de) + (ix - iz) * dphi * dpsi  # eq. (10a)
     if channel == PHI:
-        return ix * (accel_d - lam * de) + (iz - iy) * dtheta * dpsi  # (10b)
-    return iz * (accel_d - lam * de) + (iy - ix) * dphi * dtheta  # (10c)
+        return ix * (accel_d - lam * de) + (iz - iy) * dtheta * dpsi  # eq. (10b)
+    return iz * (accel_d - lam * de) + (iy - ix) * dphi * dtheta  # eq. (10c)
 
 
 @njit(cache=True)
@@ -133,8 +133,9 @@ def switch(p, mem, channel: int, s: float, dt: float) -> float:
 @njit(cache=True)
 def _position_axis(p, mem, a: int, pos, vel, ref, dt: float) -> tuple:
     """Errors (6), surface (7a)–(7c) and force (11a)–(11c) on axis a: (F, s)."""
-    e, de = pos[a] - ref.position[a], vel[a] - ref.velocity[a]
-    s = sliding_surface(e, de, p.lam[a])
+    e, de = pos[a] - ref.position[a], vel[a] - ref.velocity[a]  # eq. (6): e1 … e6
+    s = sliding_surface(e, de, p.lam[a])  # x, y, z: eq. (7a), eq. (7b), eq. (7c)
+    # F = F̂ − u_sw: eq. (11a), eq. (11b), eq. (11c)
     return nominal_force(p, a, ref.acceleration[a], de, vel[a]) - switch(p, mem, a, s, dt), s
 
 
@@ -155,11 +156,11 @@ def converter(p, force: tuple, psi: float, yaw_d: float) -> AttitudeSetpoint:
     or downward vertical force, and θ_d, φ_d are limited to the tilt limit.
     """
     fx, fy, fz = force[0], force[1], max(force[2], p.fz_min)
-    theta = math.atan((fx * math.cos(psi) + fy * math.sin(psi)) / fz)  # (4b)
+    theta = math.atan((fx * math.cos(psi) + fy * math.sin(psi)) / fz)  # eq. (4b)
     theta = min(max(theta, -p.tilt_max), p.tilt_max)
-    phi = math.atan(math.cos(theta) * (fx * math.sin(psi) - fy * math.cos(psi)) / fz)  # (4c)
+    phi = math.atan(math.cos(theta) * (fx * math.sin(psi) - fy * math.cos(psi)) / fz)  # eq. (4c)
     phi = min(max(phi, -p.tilt_max), p.tilt_max)
-    return AttitudeSetpoint(fz / (math.cos(theta) * math.cos(phi)), phi, theta, yaw_d)  # (4a)
+    return AttitudeSetpoint(fz / (math.cos(theta) * math.cos(phi)), phi, theta, yaw_d)  # eq. (4a)
 
 
 @njit(cache=True)
@@ -205,7 +206,8 @@ def attitude_smc(p, mem, euler, rates, sp: AttitudeSetpoint, ref, dt: float, res
 def _attitude_channel(p, mem, ch: int, e: float, de: float, accel_d: float, rates,
                       dt: float) -> tuple:
     """Surface (7d)–(7f) and torque (10), (11d)–(11f) of one attitude channel: (τ, s)."""
-    s = sliding_surface(e, de, p.lam[ch])
+    s = sliding_surface(e, de, p.lam[ch])  # θ, φ, ψ: eq. (7d), eq. (7e), eq. (7f)
+    # τ = τ̂ − u_sw: eq. (11d), eq. (11e), eq. (11f)
     return nominal_torque(p, ch, accel_d, de, rates) - switch(p, mem, ch, s, dt), s
 
 
