@@ -154,12 +154,10 @@ def landed(p, pos, vel) -> bool:
 
 
 @njit(cache=True)
-def _go(m, state: int, t: float, pos, yaw: float) -> int:
-    before = m.state
+def _go(m, state: int, t: float, pos, yaw: float) -> None:
     m.state, m.since, m.yaw = state, t, yaw
     for a in range(3):
         m.anchor[a] = pos[a]
-    return before
 
 
 @njit(cache=True)

@@ -80,7 +80,6 @@ class Step:
     flight_state: np.ndarray
 
 
-
 class Onboard:
     """Estimator (or ground truth), flight manager with its failsafes, and controller, for N
     vehicles. ``plan`` sets the flight state at start and the operator commands run at their
@@ -108,11 +107,16 @@ class Onboard:
         self._states = self.flight.memory['state']
 
     def warm_up(self) -> None:
-        """Load the compiled kernels now, so the first real step is not late (lockstep)."""
+        """Load the compiled kernels now, so the first real step is not late (lockstep). The
+        flight manager steps with no state known, so nothing changes; the estimator and the
+        controller start afresh."""
         zero = np.zeros((self.n, 3))
-        ref = self.law.trajectory.sample(0.0).at(0).records(self.n)
-        self.controller.update(0.0, VehicleState(zero, zero, zero, zero), ref,
-                               np.ones(self.n, bool))
+        state = VehicleState(zero, zero, zero, zero)
+        no_pose = np.full(self.n, np.inf)
+        self.flight.step(0.0, state, no_pose, self._ref,
+                         self.controller.fused if self._fused else None)
+        if not self._fused:
+            self.controller.update(0.0, state, self._ref, np.ones(self.n, bool))
         self.controller.reset(self.n)
         if self.estimator is not None:
             self.estimator.imu(0.0, zero, zero)
