@@ -23,6 +23,8 @@ PEER = Path(__file__).with_name('mavlink_peer.py')
 POSE_Q = np.array(quat_from_euler(0.1, 0.2, 0.3))      # ENU/FLU
 SETPOINT_Q = np.array(quat_from_euler(0.05, -0.1, 0.4))
 F32 = 1e-6  # MAVLink floats are float32
+#: The tests' clock advances this much per poll, however long a poll takes on a busy machine.
+STEP_S = 0.002
 
 
 class Peer:
@@ -54,11 +56,13 @@ def keys(tmp_path: Path) -> tuple[str, str]:
 def fly(link: MavlinkLink, seconds: float, setpoints_until: float = 0.0,
         thrust: Callable[[float], float] = lambda t: 0.55,
         rates: np.ndarray | None = None) -> tuple[list[Phase], float]:
-    """Poll the link for ``seconds``, feeding 100 Hz poses (stamps 1000 s + k × 10 ms) and,
-    until ``setpoints_until``, 100 Hz setpoints (with body rates if given); (the stream phases
-    seen, when the last setpoint was given, ms on the link's clock)."""
+    """Poll the link for ``seconds`` of a simulated clock (STEP_S per poll, never ahead of the
+    wall clock, so the peer answers in time), feeding 100 Hz poses (stamps 1000 s + k × 10 ms)
+    and, until ``setpoints_until``, 100 Hz setpoints (with body rates if given); (the stream
+    phases seen, when the last setpoint was given, ms on the link's clock)."""
     start, phases, k, last = time.monotonic(), [], 0, math.nan
-    while (now := time.monotonic()) - start < seconds:
+    for step in range(round(seconds / STEP_S)):
+        now = start + step * STEP_S
         while k * 0.01 <= now - start:
             link.forward_pose(1000.0 + 0.01 * k, np.array([1.0 + 0.01 * k, 2.0, 3.0]), POSE_Q)
             if now - start < setpoints_until:
@@ -68,7 +72,7 @@ def fly(link: MavlinkLink, seconds: float, setpoints_until: float = 0.0,
         link.poll(now)
         if not phases or phases[-1] != link.stream.phase:
             phases.append(link.stream.phase)
-        time.sleep(0.002)
+        time.sleep(max(now - time.monotonic(), 0.0))  # pace, never ahead of the wall clock
     return phases, last
 
 
@@ -99,7 +103,11 @@ def test_signed_link_mocap_setpoints_offboard_and_forgeries_rejected(tmp_path):
     beats = of(records, 'HEARTBEAT')
     assert len(beats) == 3 and all(
         (b['fields']['type'], b['fields']['autopilot']) == (18, 8) for b in beats)
-    assert np.diff([b['t'] for b in beats]) == pytest.approx([1.0, 1.0], abs=0.25)
+    # A second apart on the link's clock: the last pose sent before each (stamped with the
+    # clock, 50 Hz) tells when.
+    sent_at = [max((r['fields']['usec'] for r in records[:records.index(b)]
+                    if r['type'] == 'VISION_POSITION_ESTIMATE'), default=1e9) for b in beats]
+    assert np.diff(sent_at) / 1e6 == pytest.approx([1.0, 1.0], abs=0.03)
 
     poses = of(records, 'VISION_POSITION_ESTIMATE')
     ks = [round((p['fields']['usec'] - 1_000_000_000) / 10_000) for p in poses]

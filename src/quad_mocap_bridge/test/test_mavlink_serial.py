@@ -20,10 +20,11 @@ from quad_mocap_bridge.mavlink_link import MavlinkConfig, MavlinkLink, mavlink2
 F32 = 1e-6  # MAVLink floats are float32
 
 
-def read_frames(fd: int, parser, seconds: float) -> list:
-    """Every frame the link wrote to the autopilot's end within ``seconds``."""
-    frames, end = [], time.monotonic() + seconds
-    while (left := end - time.monotonic()) > 0:
+def read_frames(fd: int, parser, count: int, timeout_s: float = 30.0) -> list:
+    """The first ``count`` frames the link wrote to the autopilot's end (a generous time-out,
+    for a real hang only)."""
+    frames, end = [], time.monotonic() + timeout_s
+    while len(frames) < count and (left := end - time.monotonic()) > 0:
         if select.select([fd], [], [], left)[0]:
             frames += parser.parse_buffer(os.read(fd, 4096)) or []
     return frames
@@ -39,17 +40,19 @@ def test_serial_link_forwards_poses_and_hears_the_autopilot():
             attitude = np.array(quat_from_euler(0.1, 0.2, 0.3))
             assert link.forward_pose(1000.0, np.array([1.0, 2.0, 3.0]), attitude)
             link.poll(time.monotonic())  # the first heartbeat
-            frames = read_frames(autopilot, mav.MAVLink(None), 0.5)
+            frames = read_frames(autopilot, mav.MAVLink(None), 2)
             # The autopilot's heartbeat back over the same line.
             them = mav.MAVLink(None, srcSystem=1, srcComponent=1)
             os.write(autopilot, them.heartbeat_encode(
                 mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, 0, 0, mav.MAV_STATE_ACTIVE,
                 3).pack(them))
-            end = time.monotonic() + 2.0
-            while not link.link_up(now := time.monotonic()) and now < end:
+            # The link reads it on its next poll (the same clock instant: link_up is within
+            # the heartbeat timeout of it).
+            now, end = time.monotonic(), time.monotonic() + 30.0
+            while link.counters.heartbeats_received == 0 and time.monotonic() < end:
+                select.select([device], [], [], 0.1)
                 link.poll(now)
-                time.sleep(0.01)
-            assert link.link_up(time.monotonic())
+            assert link.link_up(now)
         finally:
             link.close()
     finally:
