@@ -5,7 +5,8 @@ Each hands poses to the node's ``on_sample(body, stamp_ns, position, quaternion,
 received_ns)`` and lost samples to ``on_occluded(body)``, always from the executor's thread. A
 watcher thread only waits for the UDP socket to become readable, wakes the executor through a
 guard condition, and sleeps until the executor has emptied the socket: the two never contend
-for the GIL, which under a flood of datagrams would cut the throughput tenfold.
+for the GIL, which under a flood of datagrams would cut the throughput tenfold. Until the
+executor has, it triggers again every RETRIGGER_S: a trigger can be lost (below).
 """
 
 from __future__ import annotations
@@ -32,6 +33,12 @@ REPLAY_BATCH = 500
 DRAIN_BATCH = 200
 #: Socket receive buffer: about a second of a 100-body, 1 kHz stream.
 RECEIVE_BUFFER = 1 << 22
+#: rmw_fastrtps 8.4 (Jazzy) loses a guard condition triggered from another thread while the
+#: executor, woken by something else, reads and resets its guard conditions (the check and the
+#: reset are not one step; ros2/rmw_fastrtps#895): the drain never came and the stream froze
+#: for good. So the watcher triggers again after this long without one: a lost trigger costs
+#: this much latency, not the stream.
+RETRIGGER_S = 0.005
 
 
 class UdpInput:
@@ -61,8 +68,8 @@ class UdpInput:
 
     def _watch(self) -> None:
         while not self._stop.is_set():
-            self._idle.wait(0.2)
-            if not self._idle.is_set():
+            if not self._idle.wait(RETRIGGER_S):
+                self._guard.trigger()  # the drain is late: its trigger may have been lost
                 continue
             try:
                 readable, _, _ = select.select([self.sock], [], [], 0.2)
