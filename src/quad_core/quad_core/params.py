@@ -11,7 +11,7 @@ from __future__ import annotations
 import array
 import dataclasses
 import typing
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
 from rcl_interfaces.msg import (
@@ -106,8 +106,21 @@ def _current(node: Node, cls: type, prefix: str = '') -> dict[str, Any]:
     return out
 
 
+def _names(cls: type, prefix: str = '') -> Iterator[str]:
+    """The parameter names of ``cls``'s fields (nested dataclasses as dotted names)."""
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if dataclasses.is_dataclass(hints[f.name]):
+            yield from _names(hints[f.name], f'{prefix}{f.name}.')
+        else:
+            yield prefix + f.name
+
+
 def _on_set(node: Node, cls: type, changes: list) -> SetParametersResult:
-    """Refuse a run-time set that the config's own validation rejects."""
+    """Refuse a run-time set of one of ``cls``'s parameters that the config's own validation
+    rejects (the node's other parameters are validated where they are declared)."""
+    own = set(_names(cls))
+    changes = [p for p in changes if p.name in own]
     values = _current(node, cls)
     for p in changes:
         *path, leaf = p.name.split('.')
