@@ -20,21 +20,18 @@ import sys
 import time
 from dataclasses import dataclass, field
 
-import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from rclpy.clock import Clock, ClockType, JumpThreshold, TimeJump
 from rclpy.duration import Duration
-from rclpy.exceptions import InvalidTopicNameException, ParameterException
-from rclpy.executors import ExternalShutdownException
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from quad_core import messages as m
-from quad_core.config import ConfigError, spec
+from quad_core.config import spec
+from quad_core.nodes import SuiteNode, run
 from quad_core.params import declare
 from quad_mocap_bridge.conditioning import (
     ConditionerConfig,
@@ -49,8 +46,6 @@ from quad_mocap_bridge.replay import ReplayConfig
 from quad_mocap_bridge.vicon_receiver import UdpConfig
 
 NODE_NAME = 'quad_mocap_bridge'
-#: Exit code for bad parameters.
-BAD_INPUT = 2
 DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: Rejection and stale warnings are logged at most this often.
 THROTTLE_S = 1.0
@@ -110,12 +105,14 @@ def ros_time(ns: int) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-class BridgeNode(Node):
+class BridgeNode(SuiteNode):
     """Thin wrapper: parameters, topics, QoS and timers; the checks are the conditioner's."""
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         self.cfg: BridgeConfig = declare(self, BridgeConfig)
+        #: Reliable in lockstep (the simulator's poses, the controller's and recorder's).
+        self.pose_qos = self.sensor_qos()
         #: Every body seen, by name; the configured body's from the start.
         self.tracks: dict[str, Track] = {}
         for body in (self.cfg.body, *self.cfg.udp.bodies):
@@ -128,7 +125,7 @@ class BridgeNode(Node):
         self.input: UdpInput | ReplayInput | None = None
         if self.cfg.source == 'topic':
             self.create_subscription(PoseStamped, self.cfg.input_topic, self._on_pose,
-                                     qos_profile_sensor_data)
+                                     self.pose_qos)
         else:
             self.input = (UdpInput if self.cfg.source == 'udp' else ReplayInput)(self)
         self.add_post_set_parameters_callback(self._on_parameters_set)
@@ -151,7 +148,7 @@ class BridgeNode(Node):
         """The track of ``body``, created (with its publisher) on its first pose."""
         if body not in self.tracks:
             topic = self.cfg.pose_topic if body == self.cfg.body else f'/vrpn_mocap/{body}/pose'
-            pub = self.create_publisher(PoseStamped, topic, qos_profile_sensor_data)
+            pub = self.create_publisher(PoseStamped, topic, self.pose_qos)
             self.tracks[body] = Track(body, PoseConditioner(self.cfg.conditioner()), pub)
         return self.tracks[body]
 
@@ -293,29 +290,9 @@ class BridgeNode(Node):
             self.mavlink.link.reset_pose_stream()
 
 
-def _make_node() -> BridgeNode | None:
-    """The node, or None (the reason on stderr) when a parameter is bad."""
-    try:
-        return BridgeNode()
-    except (ParameterException, ConfigError, InvalidTopicNameException) as exc:
-        print(f'{NODE_NAME}: bad parameter: {exc}', file=sys.stderr, flush=True)
-        return None
-
-
 def main(args: list[str] | None = None) -> int:
-    """Spin the bridge until Ctrl-C (exit 0); exit 2 on bad parameters."""
-    rclpy.init(args=args)
-    node = _make_node()
-    try:
-        if node is not None:
-            rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0 if node is not None else BAD_INPUT
+    """Spin the bridge until a stop signal (exit 0); exit 2 on bad parameters."""
+    return run(BridgeNode, NODE_NAME, args)
 
 
 if __name__ == '__main__':

@@ -3,9 +3,12 @@
 Each control period it publishes ``/clock``, the ground truth, its emulated mocap and the IMU,
 all stamped with the simulation time, then integrates the plant under the latest motor command.
 In lockstep it advances only once the command computed for the current step has arrived
-(matched by ``header.stamp``); it re-sends an unanswered step, and past ``lockstep_timeout_s``
-it reports the controller lost and exits: it never hangs. In real time it steps as the wall
-clock goes, under whatever command came last, and is the other nodes' clock (``/clock``).
+(matched by ``header.stamp``), every sensor topic is reliable, so that no sample is lost to
+the controller or the recorder, and past ``lockstep_timeout_s`` without an answer it reports
+the controller lost and exits: it never hangs. In real time it steps as the wall clock goes,
+under whatever command came last, with SensorDataQoS sensors, and is the other nodes' clock
+(``/clock``). In both modes the first step waits until the suite is ready
+(:class:`quad_core.nodes.Readiness`: each of its publishers matched, the other nodes ready).
 """
 
 from __future__ import annotations
@@ -17,15 +20,13 @@ from dataclasses import dataclass
 import numpy as np
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 
 from quad_core import messages as m
 from quad_core.airframe import load_airframe
 from quad_core.config import spec
-from quad_core.nodes import run
+from quad_core.nodes import RELIABLE, SENSOR_QOS, SuiteNode, run
 from quad_core.params import declare
 from quad_core.scenario import load_sections
 from quad_sim import params
@@ -35,8 +36,6 @@ from quad_sim.scenario import SimScenario
 from quad_sim.sensors import SensorSuite, true_imu, true_pose
 from quad_sim.vicon_emitter import ViconEmitter
 
-#: Reliable with a deep history, so that a recorder that lags behind is never starved.
-RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 #: Exit codes: the controller stopped answering in lockstep; the suite never became ready.
 CONTROLLER_LOST, NOT_READY = 3, 4
 #: In real time, steps taken at once to catch up with the wall clock; past that the simulator
@@ -59,10 +58,9 @@ class SimParams:
     start_hovering: bool = spec(False)
     lockstep: bool = spec(True)
     lockstep_timeout_s: float = spec(5.0, low=0.01, high=600.0, unit='s')
-    #: Give up (exit 4) when the suite is not ready to fly within this long of the start.
+    #: Give up (exit 4) when the suite is not ready to fly within this long of this node being
+    #: loaded (see ``ready_subscribers`` and ``ready_nodes``).
     start_timeout_s: float = spec(60.0, low=1.0, high=3600.0, unit='s')
-    #: In lockstep, re-send an unanswered step after this long (best-effort topics may drop).
-    resend_s: float = spec(0.2, low=0.001, high=60.0, unit='s')
     #: Width of the half-sine impulses injected on /quad_sim/disturbance.
     impulse_width_s: float = spec(0.1, low=1e-3, high=10.0, unit='s')
     #: In lockstep, hold the IMU of a step until the bridge has relayed its mocap frame here,
@@ -70,14 +68,6 @@ class SimParams:
     mocap_echo_topic: str = spec('/vrpn_mocap/quad/pose')
     #: Publish /clock every this many steps (the nodes' clocks need less than the loop rate).
     clock_every: int = spec(5, low=1, high=1000)
-    #: In lockstep, start once the controller publishes commands and this many nodes (the
-    #: recorder, a controller on ground truth) subscribe to the ground truth.
-    start_subscribers: int = spec(1, low=0, high=100)
-    #: In lockstep, also wait for a subscriber on each of these topics (what is recorded).
-    start_topics: tuple[str, ...] = spec(())
-    #: In lockstep, also wait for this many other subscribers on mocap_echo_topic (the
-    #: controller, a recorder): a best-effort pose sent before they match is lost to them.
-    echo_subscribers: int = spec(1, low=0, high=100)
     #: Send the mocap as a Vicon UDP Object Stream to this loopback port instead of
     #: PoseStamped on /quad_sim/mocap/pose; 0: off.
     mocap_udp_port: int = spec(0, low=0, high=65535)
@@ -85,53 +75,83 @@ class SimParams:
     mocap_udp_body: str = spec('quad')
 
 
-class SimNode(Node):
+def build(sc: SimScenario, cfg: SimParams) -> tuple[Plant, np.ndarray, SensorSuite]:
+    """The plant, its initial state and the sensors of a flight, as the node flies them."""
+    true = sc.true_params.apply(load_airframe(sc.airframe))
+    plant = Plant(sc.plant, params.pack([true]), schedule(sc.disturbances), sc.plant_step_s,
+                  sc.ground_contact)
+    x = plant.initial_state(np.asarray(cfg.start_position), np.asarray(cfg.start_velocity),
+                            cfg.start_yaw_rad, cfg.start_hovering)
+    return plant, x, SensorSuite(sc.sensing, plant, sc.control_rate_hz)
+
+
+def readings(sc: SimScenario, plant: Plant, sensors: SensorSuite, t: float, x: np.ndarray
+             ) -> tuple[Odometry, list[PoseStamped], list[Imu]]:
+    """The ground truth, the mocap poses and the IMU samples of one step at t."""
+    position, quaternion = true_pose(plant, x)
+    gyro, accel = true_imu(plant, x, t)
+    truth = m.odometry_msg(t, position[0], quaternion[0], x[0, 3:6], gyro[0])
+    due = sensors.step(t, x)
+    if sc.sensing.mode == 'ideal':  # true values, at the sensors' rates
+        return truth, [m.pose_msg(t, position[0], quaternion[0])] if due.mocap else [], \
+            [m.imu_msg(t, gyro[0], accel[0])] if due.imu else []
+    return truth, [m.pose_msg(f.stamp, f.position[0], f.quaternion[0])
+                   for f in due.mocap if f.valid[0]], \
+        [m.imu_msg(s.t, s.gyro[0], s.accel[0]) for s in due.imu]
+
+
+def rehearse(sc: SimScenario, steps: int = 3) -> None:
+    """A few steps of a throwaway plant and sensors built as a flight builds them, so that every
+    kernel the flight calls is loaded from numba's cache (or compiled) now, not mid-flight."""
+    plant, x, sensors = build(sc, SimParams(scenario=''))
+    voltage = x[:, ROTOR:ROTOR + 4] / plant.params[0, params.KV]
+    period = 1.0 / sc.control_rate_hz
+    for k in range(steps):
+        readings(sc, plant, sensors, k * period, x)
+        plant.advance(x, voltage, k * period, sc.substeps)
+
+
+class SimNode(SuiteNode):
     """Thin wrapper: parameters, topics and timing around the plant and sensor models."""
 
     def __init__(self) -> None:
         super().__init__('quad_sim')
         self.cfg: SimParams = declare(self, SimParams, self._reconfigure)
         self.scenario: SimScenario = load_sections(SimScenario, self.cfg.scenario)
-        sc, cfg = self.scenario, self.cfg
-        true = sc.true_params.apply(load_airframe(sc.airframe))
-        self.plant = Plant(sc.plant, params.pack([true]), schedule(sc.disturbances),
-                           sc.plant_step_s, sc.ground_contact)
-        self.x = self.plant.initial_state(np.asarray(cfg.start_position),
-                                          np.asarray(cfg.start_velocity), cfg.start_yaw_rad,
-                                          cfg.start_hovering)
+        rehearse(self.scenario)
+        self.plant, self.x, self.sensors = build(self.scenario, self.cfg)
         self.voltage = self.x[:, ROTOR:ROTOR + 4] / self.plant.params[0, params.KV]
-        self.sensors = SensorSuite(sc.sensing, self.plant, sc.control_rate_hz)
-        self.period = 1.0 / sc.control_rate_hz
+        self.period = 1.0 / self.scenario.control_rate_hz
         self.k, self.bad_commands = 0, 0
-        self._sent: list = []
+        self._started = False
         self._held_imu: list = []
         self._echo_ns: int | None = None
-        self._sent_wall = self._resent_wall = self._first_wall = time.monotonic()
+        self._sent_wall = self._first_wall = time.monotonic()
         self._start_wall: float | None = None
-        self._created_wall = time.monotonic()
         self._interfaces()
-        if cfg.lockstep:
+        if self.cfg.lockstep:
             self.create_timer(0.01, self._watchdog)
         else:
             self.create_timer(self.period, self._realtime_tick)
+        self._loaded_wall = time.monotonic()
 
     def _interfaces(self) -> None:
+        sensors = SENSOR_QOS['reliable' if self.cfg.lockstep else 'sensor_data']
         self.pub_clock = self.create_publisher(Clock, '/clock', RELIABLE)
         self.pub_truth = self.create_publisher(Odometry, '/quad_sim/ground_truth', RELIABLE)
-        self.pub_imu = self.create_publisher(Imu, '/quad_sim/imu', qos_profile_sensor_data)
+        self.pub_imu = self.create_publisher(Imu, '/quad_sim/imu', sensors)
         if self.cfg.mocap_udp_port:
             self.pub_mocap = ViconEmitter(self.cfg.mocap_udp_port, self.cfg.mocap_udp_body,
                                           self.period)
         else:
-            self.pub_mocap = self.create_publisher(PoseStamped, '/quad_sim/mocap/pose',
-                                                   qos_profile_sensor_data)
-        self.create_subscription(JointState, '/quad_smc/motor_command', self._on_command,
-                                 RELIABLE)
+            self.pub_mocap = self.create_publisher(PoseStamped, '/quad_sim/mocap/pose', sensors)
+        self._commands = self.create_subscription(JointState, '/quad_smc/motor_command',
+                                                  self._on_command, RELIABLE)
         self.create_subscription(WrenchStamped, '/quad_sim/disturbance', self._on_impulse,
                                  RELIABLE)
         if self.cfg.lockstep and self.cfg.mocap_echo_topic:
             self.create_subscription(PoseStamped, self.cfg.mocap_echo_topic, self._on_echo,
-                                     qos_profile_sensor_data)
+                                     sensors)
 
     @property
     def t(self) -> float:
@@ -139,41 +159,23 @@ class SimNode(Node):
 
     # --- one step ---------------------------------------------------------------------------
 
-    def _messages(self) -> tuple[list, list, list]:
-        """(always, mocap, imu) messages of this step."""
-        t, x = self.t, self.x
-        position, quaternion = true_pose(self.plant, x)
-        gyro, accel = true_imu(self.plant, x, t)
-        truth = m.odometry_msg(t, position[0], quaternion[0], x[0, 3:6], gyro[0])
-        readings = self.sensors.step(t, x)
-        if self.scenario.sensing.mode == 'ideal':  # true values, at the sensors' rates
-            mocap = [m.pose_msg(t, position[0], quaternion[0])] if readings.mocap else []
-            imu = [m.imu_msg(t, gyro[0], accel[0])] if readings.imu else []
-        else:
-            mocap = [m.pose_msg(f.stamp, f.position[0], f.quaternion[0])
-                     for f in readings.mocap if f.valid[0]]
-            imu = [m.imu_msg(s.t, s.gyro[0], s.accel[0]) for s in readings.imu]
-        always = [(self.pub_truth, truth)]
-        if self.k % self.cfg.clock_every == 0:
-            always.append((self.pub_clock, Clock(clock=m.to_time(t))))
-        return always, [(self.pub_mocap, msg) for msg in mocap], \
-            [(self.pub_imu, msg) for msg in imu]
-
     def _publish_step(self) -> None:
-        always, mocap, imu = self._messages()
-        for pub, msg in always + mocap:
-            pub.publish(msg)
-        self._sent = always + mocap + imu
-        self._sent_wall = self._resent_wall = time.monotonic()
+        truth, mocap, imu = readings(self.scenario, self.plant, self.sensors, self.t, self.x)
+        self.pub_truth.publish(truth)
+        if self.k % self.cfg.clock_every == 0:
+            self.pub_clock.publish(Clock(clock=m.to_time(self.t)))
+        for msg in mocap:
+            self.pub_mocap.publish(msg)
+        self._started, self._sent_wall = True, time.monotonic()
         if self.cfg.lockstep and self.cfg.mocap_echo_topic and mocap:
             self._held_imu = imu
-            self._echo_ns = m.stamp_ns(mocap[-1][1].header.stamp)
+            self._echo_ns = m.stamp_ns(mocap[-1].header.stamp)
         else:
             self._release(imu)
 
     def _release(self, imu: list) -> None:
-        for pub, msg in imu:
-            pub.publish(msg)
+        for msg in imu:
+            self.pub_imu.publish(msg)
         self._held_imu, self._echo_ns = [], None
 
     def _advance(self) -> None:
@@ -206,44 +208,30 @@ class SimNode(Node):
             self._advance()
 
     def _ready(self) -> bool:
-        """The controller publishes commands, and every listed topic has its subscriber (the
-        recorder), so the flight is recorded from its first message and flown from its first
-        step."""
-        echo = self.cfg.mocap_echo_topic
-        own = {'/quad_smc/motor_command', '/quad_sim/disturbance', echo}
-        return (self.count_publishers('/quad_smc/motor_command') > 0
-                and self.pub_truth.get_subscription_count() >= self.cfg.start_subscribers
-                and all(self.count_subscribers(t) > int(t in own)
-                        for t in self.cfg.start_topics)
-                and (not echo or self.count_subscribers(echo)
-                     >= self.cfg.echo_subscribers + int(self.cfg.lockstep)))  # + our echo
+        """The suite is ready, and a controller's commands reach this node."""
+        return self.readiness.ready and self._commands.get_publisher_count() > 0
 
     def _check_start(self, now: float) -> None:
-        if now - self._created_wall > self.cfg.start_timeout_s:
+        if now - self._loaded_wall > self.cfg.start_timeout_s:
+            waiting = self.readiness.waiting_for()
+            if not self._commands.get_publisher_count():
+                waiting.append('a controller publishing motor commands')
             self.get_logger().error(
-                f'not ready within start_timeout_s {self.cfg.start_timeout_s:g} s: no '
-                f'controller publishing motor commands, or too few subscribers on the ground '
-                f'truth ({self.cfg.start_subscribers}), the recorded topics or '
-                f'{self.cfg.mocap_echo_topic or "the mocap"} ({self.cfg.echo_subscribers})')
+                f'not ready within start_timeout_s {self.cfg.start_timeout_s:g} s: waiting '
+                f'for {", ".join(waiting)}')
             raise SystemExit(NOT_READY)
 
     def _watchdog(self) -> None:
-        """Lockstep: start once the controller listens; re-send; give up past the timeout."""
+        """Lockstep: start once the suite is ready; give up past the timeout."""
         now = time.monotonic()
-        if not self._sent:
+        if not self._started:
             if self._ready():
-                self._publish_step()
+                return self._publish_step()
             return self._check_start(now)
         if now - self._sent_wall > self.cfg.lockstep_timeout_s:
             self.get_logger().error(f'controller lost: no motor command for t = {self.t:.3f} s '
                                     f'within {self.cfg.lockstep_timeout_s:g} s')
             raise SystemExit(CONTROLLER_LOST)
-        if now - self._resent_wall > self.cfg.resend_s:
-            self.get_logger().warn(f'no answer for t = {self.t:.3f} s: re-sending',
-                                   throttle_duration_sec=1.0)
-            for pub, msg in self._sent:
-                pub.publish(msg)
-            self._resent_wall = now
 
     # --- inputs -----------------------------------------------------------------------------
 
@@ -255,6 +243,11 @@ class SimNode(Node):
     def _on_echo(self, msg: PoseStamped) -> None:
         if self._echo_ns is not None and m.stamp_ns(msg.header.stamp) == self._echo_ns:
             self._release(self._held_imu)
+
+    def destroy_node(self) -> None:
+        if isinstance(self.pub_mocap, ViconEmitter):
+            self.get_logger().info(f'udp: {self.pub_mocap.sent} mocap datagrams sent')
+        super().destroy_node()
 
     def _on_command(self, msg: JointState) -> None:
         voltage = m.from_motor(msg)

@@ -15,15 +15,13 @@ from dataclasses import dataclass
 import numpy as np
 from geometry_msgs.msg import PoseStamped, QuaternionStamped, WrenchStamped
 from nav_msgs.msg import Odometry, Path
-from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from quad_core import messages as m
 from quad_core.config import spec
-from quad_core.nodes import run, take_all
+from quad_core.nodes import LATCHED, RELIABLE, SuiteNode, run, take_all
 from quad_core.params import declare
 from quad_core.rotation import quat_from_euler
 from quad_core.scenario import load_sections
@@ -31,13 +29,12 @@ from quad_core.types import VehicleState
 from quad_smc.flight import FlightConfig, FlightState
 from quad_smc.onboard import Onboard, Step
 from quad_smc.scenario import SmcScenario
+from quad_smc.trajectory import build_trajectory
 
-#: Reliable with a deep history, so that a recorder that lags behind is never starved.
-RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SURFACES = ['s_x', 's_y', 's_z', 's_theta', 's_phi', 's_psi']
 COMMANDS = ('arm', 'takeoff', 'start_mission', 'hold', 'land', 'disarm', 'kill')
+#: The reasons of the flight manager's failsafe transitions.
+FAILSAFES = ('pose stale', 'pose lost', 'geofence')
 
 
 @dataclass(frozen=True)
@@ -68,7 +65,7 @@ class SmcParams:
     flight: FlightConfig = spec(FlightConfig())
 
 
-class SmcNode(Node):
+class SmcNode(SuiteNode):
     """Thin wrapper around :class:`quad_smc.onboard.Onboard`."""
 
     def __init__(self) -> None:
@@ -94,20 +91,21 @@ class SmcNode(Node):
         self.pub_state = pub(String, '/quad_smc/flight_state', LATCHED)
         self.pub_paths = (pub(Path, '/quad_smc/path/desired', RELIABLE),
                           pub(Path, '/quad_smc/path/actual', RELIABLE))
+        sensors = self.sensor_qos()
         if cfg.state_source == 'estimator':
             self._pose_sub = self.create_subscription(PoseStamped, cfg.pose_topic,
-                                                      self._on_pose, qos_profile_sensor_data)
-            self._imu_sub = self.create_subscription(Imu, cfg.imu_topic, self._on_imu,
-                                                     qos_profile_sensor_data)
+                                                      self._on_pose, sensors)
+            self._imu_sub = self.create_subscription(Imu, cfg.imu_topic, self._on_imu, sensors)
         if cfg.state_source == 'ground_truth' or cfg.initialize_from_truth:
-            self.create_subscription(Odometry, '/quad_sim/ground_truth', self._on_truth,
-                                     RELIABLE)
+            self._truth_sub = self.create_subscription(Odometry, '/quad_sim/ground_truth',
+                                                       self._on_truth, RELIABLE)
         for name in COMMANDS:
             self.create_service(Trigger, f'~/{name}', self._service(name))
         if cfg.trigger == 'timer':
             self.create_timer(1.0 / self.scenario.control_rate_hz, self._on_timer)
         self.create_timer(1.0 / cfg.path_rate_hz, self._publish_paths)
         self._flight_state = None
+        self._events_logged = 0
         self._steps = 0
         self._initialized = False
 
@@ -151,7 +149,12 @@ class SmcNode(Node):
             self._drop('imu')
             return None
         if self.cfg.initialize_from_truth and not self._initialized:
-            return None  # the simulator re-sends this step once the ground truth has arrived
+            # The simulator sent this step's ground truth first; the executor may serve the
+            # IMU before it.
+            for truth, _ in take_all(self._truth_sub):
+                self._on_truth(truth)
+            if not self._initialized:
+                return None
         self.onboard.on_imu(t, gyro, accel)
         return t
 
@@ -194,6 +197,19 @@ class SmcNode(Node):
         if step.flight_state != self._flight_state:
             self._flight_state = step.flight_state
             self.pub_state.publish(String(data=step.flight_state.value))
+            self._log_transitions()
+
+    def _log_transitions(self) -> None:
+        """``flight state: A -> B at t = T s (reason)`` for each new transition (./quad fly
+        reads these lines for its outcome)."""
+        events = self.onboard.flight.events
+        for t, old, new, reason in events[self._events_logged:]:
+            line = f'flight state: {old} -> {new} at t = {t:.3f} s ({reason})'
+            if reason in FAILSAFES:
+                self.get_logger().warning(line)
+            else:
+                self.get_logger().info(line)
+        self._events_logged = len(events)
 
     def _publish_telemetry(self, step: Step) -> None:
         t, cmd, stamp = step.t, step.command, m.to_time(step.t)
@@ -234,6 +250,26 @@ class SmcNode(Node):
             if path.poses:
                 path.header = path.poses[-1].header
                 pub.publish(path)
+
+
+def rehearse(scenario: SmcScenario, steps: int = 3) -> None:
+    """A few steps of throwaway onboard stacks, on the estimator and on ground truth, fed as
+    the node feeds them, so that every kernel a flight calls is loaded from numba's cache (or
+    compiled) now."""
+    ref = build_trajectory(scenario.trajectory).sample(0.0)
+    still = np.zeros((1, 3))
+    truth = VehicleState(ref.position[:1].copy(), still, still, still)
+    level, gravity = np.array([1.0, 0.0, 0.0, 0.0]), np.array([0.0, 0.0, 9.81])
+    period = 1.0 / scenario.control_rate_hz
+    for use_estimator in (True, False):
+        onboard = Onboard(scenario, FlightConfig(), use_estimator, FlightState.MISSION)
+        onboard.initialize(0.0, truth)
+        for k in range(steps):
+            t = k * period
+            onboard.on_truth(t, truth)
+            onboard.on_pose(t, truth.position[0], level)
+            onboard.on_imu(t, np.zeros(3), gravity)
+            onboard.step(t)
 
 
 def _truth_state(msg: Odometry) -> tuple[float, VehicleState]:

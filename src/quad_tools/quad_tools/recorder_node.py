@@ -1,9 +1,12 @@
 """``recorder``: record topics into a rosbag2-compatible bag (a thin node over ``quad_tools.bag``).
 
-Each configured topic's type and QoS are learnt from its publishers on the graph; topics that
-have none within ``discovery_timeout_s`` are reported and left out. Messages are recorded raw
-(serialized CDR, no deserialization), with the middleware's receive and send times. SIGINT or
-SIGTERM closes the bag and logs a summary line ``summary: {json}``.
+Each configured topic is subscribed to as soon as it has a publisher on the graph, with the type
+and QoS learnt from its publishers (a publisher that waits for its subscribers, as the suite's
+do, so loses nothing); topics that still have none after ``discovery_timeout_s`` are reported,
+and recorded if they appear later. If no topic has a publisher by then, the recorder exits 1.
+Messages are recorded raw (serialized CDR, no deserialization), with the middleware's receive
+and send times. SIGINT, SIGTERM or SIGHUP closes the bag and logs a summary line
+``summary: {json}``.
 
 The subscriptions belong to a hidden node that no executor spins: a timer drains them every
 ``drain_period_s``, taking all queued messages at once. Dispatching each message through the
@@ -14,21 +17,14 @@ machine takes that CPU from the flight (the keep-last queues hold far more than 
 from __future__ import annotations
 
 import json
-import signal
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import (
-    InvalidTopicNameException,
-    ParameterException,
-    ParameterUninitializedException,
-)
-from rclpy.executors import ExternalShutdownException
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (
@@ -37,16 +33,15 @@ from rclpy.qos import (
     QoSProfile,
     QoSReliabilityPolicy,
 )
-from rclpy.signals import SignalHandlerOptions
-from rclpy.task import Future
 
-from quad_core.nodes import take_all
+from quad_core.config import ConfigError
+from quad_core.nodes import SuiteNode, run, take_all
 from quad_tools.bag.metadata import qos_dict
 from quad_tools.bag.reader import message_class
 from quad_tools.bag.writer import BagWriter
 
-#: Exit codes: bad parameters or bag path, and no configured topic found on the graph.
-BAD_INPUT, NO_TOPICS = 2, 1
+#: Exit code: no configured topic found on the graph.
+NO_TOPICS = 1
 POLL_PERIOD_S = 0.1
 
 
@@ -80,12 +75,8 @@ def default_bag_path() -> str:
     return time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
 
 
-class ConfigError(ValueError):
-    """A parameter value the recorder cannot work with."""
-
-
-class Recorder(Node):
-    """Subscribe (raw) to the configured topics once they have publishers; write a bag."""
+class Recorder(SuiteNode):
+    """Subscribe (raw) to each configured topic once it has publishers; write a bag."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('recorder', **kwargs)
@@ -98,12 +89,11 @@ class Recorder(Node):
         if not topics:
             raise ConfigError('parameter topics: no topic given (e.g. -p topics:="[/a, /b]")')
         self.bag_path = Path(get('bag_path').value or default_bag_path())
-        self.writer = BagWriter(self.bag_path, flush_interval_s=get('flush_interval_s').value)
+        try:
+            self.writer = BagWriter(self.bag_path, flush_interval_s=get('flush_interval_s').value)
+        except FileExistsError as exc:
+            raise ConfigError(f'bag_path: {exc}') from exc
         self.pending = list(dict.fromkeys(topics))
-        self.finished = Future()
-        #: Set (e.g. from a signal handler) to stop at the next tick; the Future is not
-        #: signal-safe (it takes a lock).
-        self.stop_requested = False
         self._depth = get('queue_depth').value
         self._deadline = time.monotonic() + get('discovery_timeout_s').value
         self._subscriptions_by_topic: dict[str, Any] = {}
@@ -134,21 +124,15 @@ class Recorder(Node):
             integer_range=[IntegerRange(from_value=1, to_value=100000)]))
 
     def _tick(self) -> None:
-        if self.stop_requested and not self.finished.done():
-            self.finished.set_result(0)
         self.writer.tick()
         if self.pending:
             self._discover()
 
     def _discover(self) -> None:
-        """Subscribe once every topic has a publisher (or at the deadline, to those that do),
-        all in one go, so that a flight started after the recorder is recorded from its
-        first message on every topic."""
-        found = {topic: self.get_publishers_info_by_topic(topic) for topic in self.pending}
-        late = time.monotonic() >= self._deadline
-        if not late and not all(found.values()):
-            return
-        for topic, infos in found.items():
+        """Subscribe to each pending topic that has publishers; report those that have none
+        at the deadline (exit if no topic has any)."""
+        for topic in list(self.pending):
+            infos = self.get_publishers_info_by_topic(topic)
             types = sorted({i.topic_type for i in infos})
             if len(types) == 1:
                 self._subscribe(topic, types[0], [i.qos_profile for i in infos])
@@ -156,12 +140,15 @@ class Recorder(Node):
                 self.get_logger().error(f'{topic}: publishers disagree on the type {types}; '
                                         'not recording it')
                 self.pending.remove(topic)
-        if self.pending and late:
-            self.get_logger().error(f'no publisher within discovery_timeout_s on '
-                                    f'{", ".join(self.pending)}; not recording them')
-            self.pending.clear()
+        if self.pending and self._deadline is not None and time.monotonic() >= self._deadline:
+            self._deadline = None
             if not self._subscriptions_by_topic:
-                self.finished.set_result(NO_TOPICS)
+                self.get_logger().error(f'no publisher within discovery_timeout_s on '
+                                        f'{", ".join(self.pending)}; nothing to record')
+                raise SystemExit(NO_TOPICS)
+            self.get_logger().warning(f'no publisher within discovery_timeout_s on '
+                                      f'{", ".join(self.pending)}; recording them if they '
+                                      'appear')
 
     def _subscribe(self, topic: str, type_name: str, offers: list[QoSProfile]) -> None:
         qos = subscription_qos(offers, self._depth)
@@ -184,9 +171,11 @@ class Recorder(Node):
             self.writer.write(topic, data, received, info.get('source_timestamp') or received,
                               info.get('publication_sequence_number') or 0)
 
-    def destroy_intake(self) -> None:
-        """Destroy the hidden node that holds the subscriptions."""
+    def destroy_node(self) -> None:
+        """Close the bag, then destroy the hidden node and this one."""
+        self.close()
         self._intake.destroy_node()
+        super().destroy_node()
 
     def close(self) -> dict[str, int]:
         """Take what is still queued, close the bag and log the per-topic counts
@@ -198,34 +187,9 @@ class Recorder(Node):
         return counts
 
 
-def run(node: Recorder) -> int:
-    """Spin until SIGINT/SIGTERM (or discovery failure), then close the bag; the exit code."""
-    def request_stop(signum: int, frame: object) -> None:
-        node.stop_requested = True
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, request_stop)
-    try:
-        rclpy.spin_until_future_complete(node, node.finished)
-    except ExternalShutdownException:
-        pass
-    finally:
-        node.close()
-        node.destroy_intake()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return node.finished.result() if node.finished.done() else 0
-
-
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point (``ros2 run quad_tools recorder_node`` / ``python -m``)."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    try:
-        node = Recorder()
-    except (ConfigError, FileExistsError, ParameterException, InvalidTopicNameException) as exc:
-        print(f'recorder: error: {exc}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return BAD_INPUT
-    return run(node)
+    return run(Recorder, 'recorder', args)
 
 
 if __name__ == '__main__':

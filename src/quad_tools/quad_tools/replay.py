@@ -3,10 +3,12 @@
 For regression-testing controller changes on flight logs. The recorded inputs of ``quad_smc``
 (the mocap pose and the IMU, and the ground truth when the flight used it) are published to a
 fresh ``smc_node`` process, step by step, at the recorded timing (``--rate`` scales it; 0 is as
-fast as the controller answers). A step is every message received up to one trigger sample (an
-IMU sample, or a ground-truth message for a controller on ground truth); the node answers each
-with a motor command stamped like that sample, which the replay waits for (re-sending an
-unanswered step, as the simulator does) before the next. The new commands are then compared with
+fast as the controller answers), over reliable topics as in a lockstep flight. A step is every
+message received up to one trigger sample (an IMU sample, or a ground-truth message for a
+controller on ground truth), the trigger last; the node answers each with a motor command
+stamped like that sample, which the replay waits for before the next. It starts once each of
+its publishers has matched the controller and the controller says it is ready (its command
+publisher matched the replay's subscription). The new commands are then compared with
 the recorded ones, stamp by stamp: ``DIR/replay.json``, ``DIR/replay.csv`` and
 ``DIR/plots/replay_voltages.png``.
 
@@ -33,6 +35,7 @@ import yaml
 
 from quad_core import messages as m
 from quad_core.config import ConfigError
+from quad_core.nodes import READY
 from quad_smc.smc_node import SmcParams
 from quad_tools import plots, report
 from quad_tools.bag import NotABagError
@@ -41,10 +44,8 @@ from quad_tools.fly import node_env, start_node, stop_nodes
 from quad_tools.wiring import TRUTH, NodeSpec
 
 MOTOR_TOPIC = '/quad_smc/motor_command'
-#: Seconds before an unanswered step is re-sent, and before the controller counts as lost.
-RESEND_S, LOST_S = 0.2, 5.0
-#: Seconds given to a step's other messages to arrive before its trigger sample is sent.
-DELIVERY_S = 0.002
+#: Seconds without an answer before the controller counts as lost, and for it to get ready.
+LOST_S, READY_S = 5.0, 900.0
 #: Default largest per-motor voltage difference that counts as the same command, V.
 TOLERANCE_V = 1e-3
 #: Default largest share of differing steps that still counts as the same controller.
@@ -160,32 +161,37 @@ class Replayer:
         import rclpy
         from geometry_msgs.msg import PoseStamped
         from nav_msgs.msg import Odometry
-        from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import Imu, JointState
+        from std_msgs.msg import String
+
+        from quad_core.nodes import LATCHED, RELIABLE
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node('quad_replay', context=self.context)
-        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        kinds = {'pose': (PoseStamped, qos_profile_sensor_data),
-                 'imu': (Imu, qos_profile_sensor_data), 'truth': (Odometry, reliable)}
-        self.pubs = {topic: self.node.create_publisher(kinds[role][0], topic, kinds[role][1])
+        kinds = {'pose': PoseStamped, 'imu': Imu, 'truth': Odometry}
+        self.pubs = {topic: self.node.create_publisher(kinds[role], topic, RELIABLE)
                      for topic, role in inputs.items()}
-        self.clock = self.node.create_publisher(Clock, '/clock', reliable)
+        self.clock = self.node.create_publisher(Clock, '/clock', RELIABLE)
         self._clock_msg = Clock
         self.answers: dict[int, np.ndarray] = {}
-        self.node.create_subscription(JointState, MOTOR_TOPIC, self._on_command, reliable)
+        self.node.create_subscription(JointState, MOTOR_TOPIC, self._on_command, RELIABLE)
+        self.controller = ''
+        self.node.create_subscription(String, '/quad_smc/ready', self._on_ready, LATCHED)
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
     def _on_command(self, msg: Any) -> None:
         self.answers[m.stamp_ns(msg.header.stamp)] = np.asarray(msg.effort, dtype=float)
 
+    def _on_ready(self, msg: Any) -> None:
+        self.controller = msg.data
+
     def ready(self) -> bool:
-        """The controller subscribes to every input and publishes commands."""
-        return (self.node.count_publishers(MOTOR_TOPIC) > 0
-                and all(p.get_subscription_count() > 0 for p in self.pubs.values()))
+        """Each input publisher matched the controller, and the controller says it is ready."""
+        return self.controller == READY and all(
+            p.get_subscription_count() > 0 for p in [self.clock, *self.pubs.values()])
 
     def spin_until(self, done, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -193,25 +199,14 @@ class Replayer:
             self.executor.spin_once(timeout_sec=0.002)
         return done()
 
-    def send(self, step: Step) -> None:
-        """The step's messages, the trigger sample last and a moment after the others: the
-        controller applies what is already delivered when the trigger comes, so it must be."""
-        self.clock.publish(self._clock_msg(clock=m.to_time(step.stamp_ns * 1e-9)))
-        *before, (topic, data) = step.messages
-        for other, other_data in before:
-            self.pubs[other].publish(other_data)
-        if before:
-            time.sleep(DELIVERY_S)
-        self.pubs[topic].publish(data)
-
     def play(self, step: Step) -> bool:
-        """Send one step until it is answered; False when the controller stays silent."""
-        deadline = time.monotonic() + LOST_S
-        while time.monotonic() < deadline:
-            self.send(step)
-            if self.spin_until(lambda: step.stamp_ns in self.answers, RESEND_S):
-                return True
-        return False
+        """Send one step, the trigger sample last (the controller applies what was delivered
+        before it: from this one process, in order), and wait for its answer; False when the
+        controller stays silent."""
+        self.clock.publish(self._clock_msg(clock=m.to_time(step.stamp_ns * 1e-9)))
+        for topic, data in step.messages:
+            self.pubs[topic].publish(data)
+        return self.spin_until(lambda: step.stamp_ns in self.answers, LOST_S)
 
     def close(self) -> None:
         import rclpy
@@ -224,13 +219,16 @@ def replay(flight: Flight, out: Path, rate: float, progress=None) -> dict[int, n
     env = node_env()
     # The replaying node lives in this process: it must join the same domain as the node.
     os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
-    params = {**flight.params, 'trigger': 'sample', 'use_sim_time': True}
+    params = {**flight.params, 'trigger': 'sample', 'use_sim_time': True,
+              'sensor_qos': 'reliable', 'ready_subscribers': [f'{MOTOR_TOPIC}=1']}
     replayer = Replayer(flight.inputs)
     procs = {'quad_smc': start_node(NodeSpec('quad_smc', 'quad_smc', 'smc_node', params),
                                     out, env)}
     try:
-        if not replayer.spin_until(replayer.ready, 60.0):
-            raise ConfigError(f'quad_smc did not come up: see {out}/logs/quad_smc.log')
+        if not replayer.spin_until(replayer.ready, READY_S):
+            raise ConfigError(f'quad_smc did not get ready within {READY_S:g} s '
+                              f'({replayer.controller or "not heard from"}): see '
+                              f'{out}/logs/quad_smc.log')
         _play_all(replayer, flight.steps, rate, progress)
     finally:
         stop_nodes(procs)

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from quad_core.config import ConfigError
 from quad_smc.trajectory import build_trajectory
 from quad_tools.scenario import Scenario
 
@@ -55,14 +56,20 @@ def _mocap_source(scenario: Scenario) -> dict[str, Any]:
 def nodes(scenario: Scenario, scenario_file: Path, bag: Path, lockstep: bool = True
           ) -> list[NodeSpec]:
     """The recorder, the bridge, the controller and the simulator (started in that order), in
-    lockstep or in real time."""
+    lockstep or in real time, each with its start handshake (``ready_subscribers``: what each
+    of its publishers waits for; the simulator waits for the others to be ready).
+
+    Raises ConfigError when ``record:`` names a topic that no node of this wiring publishes.
+    """
     path = str(Path(scenario_file).resolve())
     # The simulator is the clock in both modes; in real time it paces itself on the wall clock.
     sim_time = {'use_sim_time': True}
     ideal = scenario.sensing.mode == 'ideal'
     specs = [
         NodeSpec('recorder', 'quad_tools', 'recorder_node',
-                 {'bag_path': str(bag), 'topics': list(scenario.record)}),
+                 # The suite's nodes may take minutes to load on a cold numba cache.
+                 {'bag_path': str(bag), 'topics': list(scenario.record),
+                  'discovery_timeout_s': 3600.0}),
         NodeSpec('quad_mocap_bridge', 'quad_mocap_bridge', 'bridge_node',
                  {'body': 'quad', **sim_time, **_mocap_source(scenario)}),
         NodeSpec('quad_smc', 'quad_smc', 'smc_node',
@@ -72,15 +79,69 @@ def nodes(scenario: Scenario, scenario_file: Path, bag: Path, lockstep: bool = T
                   'initialize_from_truth': not ideal, **sim_time}),
         NodeSpec('quad_sim', 'quad_sim', 'sim_node',
                  {'scenario': path, 'lockstep': lockstep,
-                  'mocap_echo_topic': '' if ideal else POSE,
-                  'start_subscribers': 1 + int(TRUTH in scenario.record),
-                  'start_topics': list(scenario.record),
-                  'echo_subscribers': 1 + int(POSE in scenario.record),
-                  **_start(scenario)}),
+                  'mocap_echo_topic': '' if ideal else POSE, **_start(scenario)}),
     ]
     overrides = scenario.nodes or {}
-    return [NodeSpec(s.name, s.package, s.executable, {**s.params, **overrides.get(s.name, {})})
+    merged = {s.name: {**s.params, **overrides.get(s.name, {})} for s in specs}
+    endpoints = {name: _endpoints(name, params) for name, params in merged.items()}
+    _check_recorded(scenario.record, endpoints)
+    handshake = _handshake(endpoints, lockstep)
+    return [NodeSpec(s.name, s.package, s.executable,
+                     {**s.params, **handshake[s.name], **overrides.get(s.name, {})})
             for s in specs]
+
+
+#: What the controller publishes (``smc_node``).
+SMC_TOPICS = ('/quad_smc/motor_command', '/quad_smc/reference', '/quad_smc/wrench',
+              '/quad_smc/attitude_setpoint', '/quad_smc/sliding_surfaces', '/quad_smc/estimate',
+              '/quad_smc/flight_state', '/quad_smc/path/desired', '/quad_smc/path/actual')
+
+
+def _endpoints(name: str, p: dict[str, Any]) -> tuple[set[str], set[str]]:
+    """(published, subscribed) topics of one node of the suite, from its parameters."""
+    clock = {'/clock'} if p.get('use_sim_time') else set()
+    if name == 'recorder':
+        return set(), set(p['topics'])
+    if name == 'quad_mocap_bridge':
+        body = p.get('output_topic') or f"/vrpn_mocap/{p['body']}/pose"
+        source = {p.get('input_topic', '/quad_sim/mocap/pose')} \
+            if p.get('source', 'topic') == 'topic' else set()
+        return {body, '/diagnostics'}, clock | source
+    if name == 'quad_smc':
+        if p['state_source'] == 'ground_truth':
+            inputs = {TRUTH}
+        else:
+            inputs = {p.get('pose_topic', POSE), p.get('imu_topic', '/quad_sim/imu')} | (
+                {TRUTH} if p.get('initialize_from_truth') else set())
+        return set(SMC_TOPICS), clock | inputs
+    mocap = set() if p.get('mocap_udp_port') else {'/quad_sim/mocap/pose'}
+    echo = {p['mocap_echo_topic']} if p['lockstep'] and p['mocap_echo_topic'] else set()
+    return {'/clock', TRUTH, '/quad_sim/imu'} | mocap, \
+        {'/quad_smc/motor_command', '/quad_sim/disturbance'} | echo
+
+
+def _check_recorded(record: tuple[str, ...], endpoints: dict[str, tuple[set, set]]) -> None:
+    published = set().union(*(pub for pub, _ in endpoints.values()))
+    missing = [t for t in record if t not in published]
+    if missing:
+        raise ConfigError(f"record: {', '.join(missing)}: published by no node of this wiring "
+                          f"(the flight would wait for it); the nodes publish "
+                          f"{', '.join(sorted(published))}")
+
+
+def _handshake(endpoints: dict[str, tuple[set, set]], lockstep: bool
+               ) -> dict[str, dict[str, Any]]:
+    """Per node: ``ready_subscribers`` (each publisher's subscriber count in this wiring) and,
+    for the bridge and the controller, ``sensor_qos``; the simulator waits for the others."""
+    params: dict[str, dict[str, Any]] = {}
+    for name, (published, _) in endpoints.items():
+        counts = {t: sum(t in subs for other, (_, subs) in endpoints.items() if other != name)
+                  for t in sorted(published)}
+        params[name] = {'ready_subscribers': [f'{t}={n}' for t, n in counts.items() if n]}
+    for name in ('quad_mocap_bridge', 'quad_smc'):
+        params[name]['sensor_qos'] = 'reliable' if lockstep else 'sensor_data'
+    params['quad_sim']['ready_nodes'] = ['quad_mocap_bridge', 'quad_smc']
+    return params
 
 
 def params_file(spec: NodeSpec) -> dict[str, Any]:
