@@ -73,13 +73,16 @@ def run_fly(scenario_arg: str, out: Path, lockstep: bool = True) -> dict:
     flight = fly(scenario, path, out, progress_printer(f'{path.stem} (node suite, {mode})'),
                  lockstep)
     summary = {'outcome': flight.outcome, 'mode': mode, 'exit_codes': flight.exit_codes,
-               'wall_s': flight.wall_s, 'realtime_factor': flight.realtime_factor}
+               'wall_s': flight.wall_s, 'realtime_factor': flight.realtime_factor,
+               'failsafes': flight.failsafes, 'bag_repair': flight.bag_repair}
     try:
         ev = evaluate.evaluate_bag(out / 'bag', str(path))
     except evaluate.EvalError as exc:  # nothing to evaluate: the flight never got going
         result = {'scenario': path.stem, 'flight': summary, 'error': str(exc)}
         report.write_report(result, out / 'report.json')
-        raise ConfigError(f'{path}: the flight recorded nothing to evaluate: {exc}') from exc
+        why = 'recorded nothing to evaluate' if flight.outcome == 'completed' else \
+            f'{flight.outcome}; nothing to evaluate'
+        raise ConfigError(f'{path}: the flight {why}: {exc}') from exc
     for note in ev.notes:
         print(note, file=sys.stderr)
     ev.report['flight'] = summary
