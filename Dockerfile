@@ -31,16 +31,26 @@ RUN apt-get update \
 COPY requirements/docker.txt requirements/docker.txt
 RUN pip install --no-cache-dir --break-system-packages -r requirements/docker.txt
 
+# numba's cache: in one folder every user of the image can read and write, compiled for a
+# generic CPU of the architecture, so that the kernels compiled at build time load on any host
+# (numba keys its cache by the CPU it compiled for).
+ENV QUAD_CONFIG_DIR=/ws/config \
+    MPLBACKEND=Agg \
+    NUMBA_CACHE_DIR=/ws/numba_cache \
+    NUMBA_CPU_NAME=generic
+
 # The workspace. colcon runs from /ws (not ros2_ws/) so that ros2_ws/colcon_defaults.yaml, which
-# asks for a symlink install for development, is not read: the image gets a plain install.
+# asks for a symlink install for development, is not read: the image gets a plain install. Then
+# every numba kernel the nodes, the runner and the benches use is compiled into the cache, as
+# ./quad setup does, so that `docker run` flies at once.
 COPY . /ws
 RUN . "/opt/ros/$ROS_DISTRO/setup.bash" \
     && colcon --log-base ros2_ws/log build --base-paths src \
         --build-base ros2_ws/build --install-base ros2_ws/install \
-    && rm -rf ros2_ws/build ros2_ws/log
-
-ENV QUAD_CONFIG_DIR=/ws/config \
-    MPLBACKEND=Agg
+    && rm -rf ros2_ws/build ros2_ws/log \
+    && . ros2_ws/install/setup.bash \
+    && python3 -m quad_tools.precompile \
+    && chmod -R a+rwX "$NUMBA_CACHE_DIR"
 
 ENTRYPOINT ["/bin/bash", "-c", "source \"/opt/ros/$ROS_DISTRO/setup.bash\" && source /ws/ros2_ws/install/setup.bash && exec \"$@\"", "--"]
 CMD ["ros2", "launch", "quad_tools", "fly.launch.py", "scenario:=demo", "bag:=/tmp/demo_bag"]
