@@ -30,84 +30,105 @@ def _save(fig: plt.Figure, path: Path) -> None:
     plt.close(fig)
 
 
-def tracking(rec: Recording, path: Path) -> None:
+def _finite(t: np.ndarray, *series: np.ndarray) -> tuple[np.ndarray, ...]:
+    """t and the series at the samples where all are finite, at most MAX_POINTS of them.
+
+    A signal recorded at a lower rate than the timeline (the controller's telemetry, one row
+    in five) is NaN between its samples: drawn with the NaN, no two points would join."""
+    keep = np.all([np.isfinite(s).reshape(len(t), -1).all(axis=1) for s in series], axis=0)
+    step = max(1, int(keep.sum()) // MAX_POINTS)
+    return tuple(a[keep][::step] for a in (t, *series))
+
+
+def _plot(ax: plt.Axes, t: np.ndarray, y: np.ndarray, *args, **kwargs) -> None:
+    ax.plot(*_finite(t, y), *args, **kwargs)
+
+
+def tracking(rec: Recording) -> plt.Figure:
     """Fig. 4: desired and actual x, y, z and ψ."""
     fig, axes = _grid(4, 'Desired and actual trajectories')
     desired = np.column_stack([rec.ref_position, rec.ref_yaw])
     actual = np.column_stack([rec.position, rec.euler[:, 2]])
     for ax, label, d, a in zip(axes, ('x (m)', 'y (m)', 'z (m)', 'ψ (rad)'), desired.T,
                                actual.T):
-        ax.plot(rec.t, d, 'k--', lw=1.2, label='desired')
-        ax.plot(rec.t, a, 'C0', lw=1.0, label='actual')
+        _plot(ax, rec.t, d, 'k--', lw=1.2, label='desired')
+        _plot(ax, rec.t, a, 'C0', lw=1.0, label='actual')
         ax.set_ylabel(label)
     axes[0].legend(loc='upper right')
-    _save(fig, path)
+    return fig
 
 
-def path_3d(rec: Recording, path: Path) -> None:
+def path_3d(rec: Recording) -> plt.Figure:
     """Fig. 5: desired and actual path in 3D."""
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection='3d')
-    ax.plot(*rec.ref_position.T, 'k--', lw=1.2, label='desired')
-    ax.plot(*rec.position.T, 'C0', lw=1.0, label='actual')
+    ax.plot(*_finite(rec.t, rec.ref_position)[1].T, 'k--', lw=1.2, label='desired')
+    ax.plot(*_finite(rec.t, rec.position)[1].T, 'C0', lw=1.0, label='actual')
     ax.set_xlabel('x (m)')
     ax.set_ylabel('y (m)')
     ax.set_zlabel('z (m)')
     ax.legend()
     ax.set_title('Desired and actual path')
-    _save(fig, path)
+    return fig
 
 
-def control_inputs(rec: Recording, path: Path) -> None:
-    """Fig. 6: F, τ1, τ2, τ3 and the four motor voltages."""
+def control_inputs(rec: Recording) -> plt.Figure:
+    """Fig. 6: F, τ1, τ2, τ3, and the motor voltages as their mean and min–max band."""
     fig, axes = _grid(5, 'Control inputs')
     for ax, label, series in zip(axes, ('F (N)', 'τ1 (N·m)', 'τ2 (N·m)', 'τ3 (N·m)'),
                                  rec.wrench.T):
-        ax.plot(rec.t, series, 'C0', lw=0.8)
+        _plot(ax, rec.t, series, 'C0', lw=0.8)
         ax.set_ylabel(label)
-    for i, series in enumerate(rec.voltage.T):
-        axes[4].plot(rec.t, series, lw=0.8, label=f'rotor {i + 1}')
+    t, voltage = _finite(rec.t, rec.voltage)
+    axes[4].fill_between(t, voltage.min(axis=1), voltage.max(axis=1), color='C0', alpha=0.3,
+                         lw=0, label='rotors 1–4, min to max')
+    axes[4].plot(t, voltage.mean(axis=1), 'C0', lw=0.8, label='mean')
     axes[4].set_ylabel('voltage (V)')
-    axes[4].legend(loc='upper right', ncol=4, fontsize='small')
-    _save(fig, path)
+    axes[4].legend(loc='upper right', ncol=2, fontsize='small')
+    return fig
 
 
-def sliding_surfaces(rec: Recording, path: Path) -> None:
+def sliding_surfaces(rec: Recording) -> plt.Figure:
     """Fig. 7: the sliding surfaces of eq. (7)."""
     fig, axes = _grid(6, 'Sliding surfaces, eq. (7)')
     for ax, label, series in zip(axes, ('s_x', 's_y', 's_z', 's_θ', 's_φ', 's_ψ'),
                                  rec.surface.T):
-        ax.plot(rec.t, series, 'C0', lw=0.8)
+        _plot(ax, rec.t, series, 'C0', lw=0.8)
         ax.axhline(0.0, color='k', lw=0.5)
         ax.set_ylabel(label)
-    _save(fig, path)
+    return fig
 
 
-def tracking_errors(rec: Recording, path: Path) -> None:
+def tracking_errors(rec: Recording) -> plt.Figure:
     """Fig. 8: tracking errors e1, e3, e5, e11 of eq. (6), and the 3D error."""
     fig, axes = _grid(5, 'Tracking errors, eq. (6)')
     errors = np.column_stack([rec.position - rec.ref_position, rec.yaw_error, rec.error])
     labels = ('e1 = x − x_d (m)', 'e3 = y − y_d (m)', 'e5 = z − z_d (m)', 'e11 = ψ − ψ_d (rad)',
               '|p − p_d| (m)')
     for ax, label, series in zip(axes, labels, errors.T):
-        ax.plot(rec.t, series, 'C3', lw=0.8)
+        _plot(ax, rec.t, series, 'C3', lw=0.8)
         ax.set_ylabel(label, fontsize='small')
-    _save(fig, path)
+    return fig
 
 
 FIGURES = {'tracking': tracking, 'path_3d': path_3d, 'control_inputs': control_inputs,
            'sliding_surfaces': sliding_surfaces, 'tracking_errors': tracking_errors}
 
 
+def figures(rec: Recording) -> dict[str, plt.Figure]:
+    """Every figure of a run, by name, each signal drawn at its own finite samples (a diverged
+    run's NaNs end its lines); the caller closes them."""
+    with np.errstate(invalid='ignore'):
+        return {name: draw(rec) for name, draw in FIGURES.items()}
+
+
 def write_plots(rec: Recording, folder: Path) -> list[Path]:
     """Every figure as folder/<name>.png."""
     folder.mkdir(parents=True, exist_ok=True)
-    rec = rec.every(max(1, len(rec.t) // MAX_POINTS))
     paths = []
-    with np.errstate(invalid='ignore'):  # a diverged run's NaNs are drawn as gaps
-        for name, draw in FIGURES.items():
-            paths.append(folder / f'{name}.png')
-            draw(rec, paths[-1])
+    for name, fig in figures(rec).items():
+        paths.append(folder / f'{name}.png')
+        _save(fig, paths[-1])
     return paths
 
 
