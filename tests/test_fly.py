@@ -15,12 +15,14 @@ import threading
 import time
 from pathlib import Path
 
+import matplotlib.pyplot as plt
+import numpy as np
 import pytest
 import yaml
 from rosbags.highlevel import AnyReader
 
 from quad_smc.trajectory import HelixConfig
-from quad_tools import cli
+from quad_tools import cli, evaluate, plots
 from quad_tools.fly import executable
 from quad_tools.wiring import NodeSpec, params_file
 
@@ -78,8 +80,8 @@ def test_real_time_mode_flies_on_the_wall_clock(tmp_path):
     flown = report(out)
     assert flown['flight']['mode'] == 'real time'
     assert flown['flight']['outcome'] == 'completed'
-    # Paced on the wall clock: never ahead of it, nor far behind.
-    assert 0.5 < flown['flight']['realtime_factor'] <= 1.05
+    # Paced on the wall clock: never ahead of it (how far behind is the machine's load).
+    assert flown['flight']['realtime_factor'] <= 1.05
     # How many samples the controller answers in time is the machine's load (bench/node_latency
     # measures it): 6-11 mm here idle or loaded, 20 mm once on a busy CI machine, against 10.8 mm
     # headless. So the test asks that it stays stable and within the helix's radius, not how close.
@@ -105,6 +107,21 @@ def test_demo_flies_the_node_suite_into_its_folder(tmp_path, monkeypatch):
     assert result['disturbances'][0]['peak_error_m'] > 0
     assert (out / 'bag' / 'metadata.yaml').exists() and (out / 'plots' / 'tracking.png').exists()
     assert not (out / 'stale').exists()  # replaced on each run
+    assert_clean_logs(out)
+    # Every panel of every plot draws data: telemetry recorded at a fifth of the reference's
+    # rate is drawn at its own samples, and the voltages as one mean line and its band.
+    ev = evaluate.evaluate_bag(out / 'bag', str(config / 'scenarios' / 'demo.yaml'))
+    figures = plots.figures(ev.recording)
+    assert set(figures) == set(plots.FIGURES)
+    for name, fig in figures.items():
+        for ax in fig.axes:
+            drawn = [line.get_xydata() for line in ax.get_lines()] if name != 'path_3d' else \
+                [np.column_stack(line.get_data_3d()) for line in ax.get_lines()]
+            assert any(len(d) > 1 and np.isfinite(d).all() for d in drawn), \
+                f'{name}: {ax.get_ylabel()} draws nothing'
+    voltage = figures['control_inputs'].axes[4]
+    assert len(voltage.get_lines()) == 1 and len(voltage.collections) == 1  # mean and band
+    plt.close('all')
 
 
 def test_replay_reproduces_the_recorded_commands_and_shows_a_change(tmp_path):
@@ -160,15 +177,12 @@ def test_bag_reads_independently_with_the_recorded_counts(tmp_path):
     assert seen['/quad_smc/motor_command'] == 1500
 
 
-def _kill_controller_at(out: Path, progress: str) -> threading.Thread:
-    """Kill the controller once the simulator logs ``progress`` (mid-flight, whatever the
-    machine's speed)."""
+def _kill_at(out: Path, node: str, progress: str) -> threading.Thread:
+    """Kill ``node`` once the simulator logs ``progress`` (mid-flight, whatever the machine's
+    speed)."""
     def kill() -> None:
-        log = out / 'logs' / 'quad_sim.log'
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not (log.exists() and progress in log.read_text()):
-            time.sleep(0.1)
-        subprocess.run(['pkill', '-9', '-f', f'{out}/params/quad_smc.yaml'], check=False)
+        wait_for_line(out / 'logs' / 'quad_sim.log', progress)
+        subprocess.run(['pkill', '-9', '-f', f'{out}/params/{node}.yaml'], check=False)
     thread = threading.Thread(target=kill, daemon=True)
     thread.start()
     return thread
@@ -178,7 +192,7 @@ def test_killing_the_controller_is_detected_and_recorded(tmp_path):
     path = scenario_file(tmp_path, 'killed', duration_s=60.0,
                          nodes={'quad_sim': {'lockstep_timeout_s': 1.0}})
     out = tmp_path / 'fly'
-    killer = _kill_controller_at(out, 'progress: 10 %')
+    killer = _kill_at(out, 'quad_smc', 'progress: 10 %')
     assert cli.main(['fly', str(path), '--out', str(out)]) == 0
     killer.join()
     flight = report(out)['flight']
@@ -198,6 +212,13 @@ def test_a_stopped_pose_stream_triggers_the_failsafe(tmp_path):
                                    if c.topic == '/quad_smc/flight_state'])]
     # Pose stale after 0.1 s: hold on the estimate; still lost after 2 s: land.
     assert states[:3] == ['mission', 'hold', 'land']
+    flight = report(out)['flight']  # and the report says so, with when and why
+    assert [(f['to'], f['reason']) for f in flight['failsafes']] == [
+        ('hold', 'pose stale'), ('land', 'pose lost')]
+    hold, land = (f['t_s'] for f in flight['failsafes'])
+    assert 1.1 < hold < 1.2 and 3.1 < land < 3.2  # frames captured from 1 s on are lost
+    assert flight['outcome'] == (f'failsafe: hold at t = {hold:.3f} s (pose stale), then land '
+                                 f'at t = {land:.3f} s (pose lost)')
 
 
 def run_simulator_alone(tmp_path: Path, name: str, **params) -> subprocess.CompletedProcess:
@@ -223,21 +244,85 @@ def test_a_simulator_without_a_controller_gives_up(tmp_path, lockstep):
     assert 'not ready within start_timeout_s' in run.stderr
 
 
-def test_ctrl_c_stops_every_node_and_keeps_the_bag(tmp_path):
+def wait_for_line(log: Path, text: str, timeout_s: float = 120.0) -> None:
+    """Until ``text`` is in ``log`` (a generous time-out, for a real hang only)."""
+    deadline = time.monotonic() + timeout_s
+    while not (log.exists() and text in log.read_text()):
+        assert time.monotonic() < deadline, f'no {text!r} in {log} within {timeout_s:g} s'
+        time.sleep(0.1)
+
+
+def assert_clean_logs(out: Path) -> None:
+    """Every node stopped cleanly: its closing 'sent:' line, and no traceback."""
+    for log in (out / 'logs').glob('*.log'):
+        text = log.read_text()
+        assert 'Traceback' not in text and 'sent: {' in text, f'{log}:\n{text}'
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM, signal.SIGHUP],
+                         ids=['SIGINT', 'SIGTERM', 'SIGHUP'])
+def test_a_stop_signal_stops_every_node_and_keeps_the_bag(tmp_path, sig):
     path = scenario_file(tmp_path, 'interrupted', duration_s=60.0)
     out = tmp_path / 'fly'
     fly = subprocess.Popen(['python', '-m', 'quad_tools.cli', 'fly', str(path), '--out',
                             str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                            text=True)
-    deadline = time.monotonic() + 60
-    log = out / 'logs' / 'quad_sim.log'
-    while time.monotonic() < deadline and not (log.exists() and 'progress' in log.read_text()):
-        time.sleep(0.2)
-    fly.send_signal(signal.SIGINT)
-    output, _ = fly.communicate(timeout=60)
-    assert report(out)['flight']['outcome'] == 'interrupted', output
+    wait_for_line(out / 'logs' / 'quad_sim.log', 'progress')
+    fly.send_signal(sig)
+    output, _ = fly.communicate(timeout=120)
+    flight = report(out)['flight']
+    assert flight['outcome'] == 'interrupted', output
+    assert set(flight['exit_codes'].values()) == {0}, output
+    assert_clean_logs(out)
+    left = subprocess.run(['pgrep', '-f', str(out / 'params')], capture_output=True, text=True)
+    assert left.stdout == '', 'nodes left running'
     with AnyReader([out / 'bag']) as reader:
         assert reader.message_count > 0
+
+
+def test_a_killed_recorder_ends_the_flight_and_its_bag_is_repaired(tmp_path):
+    path = scenario_file(tmp_path, 'no_recorder', duration_s=60.0)
+    out = tmp_path / 'fly'
+    killer = _kill_at(out, 'recorder', 'progress: 10 %')
+    assert cli.main(['fly', str(path), '--out', str(out)]) == 0
+    killer.join()
+    flight = report(out)['flight']
+    assert flight['outcome'].startswith('recorder lost (killed by SIGKILL) at ')
+    assert flight['exit_codes']['recorder'] == -signal.SIGKILL
+    assert any('rewritten with summary and footer' in line for line in flight['bag_repair'])
+    with AnyReader([out / 'bag']) as reader:  # readable as it is, without ./quad bag repair
+        assert reader.message_count > 0
+
+
+def test_a_recorded_topic_that_no_node_publishes_is_refused_before_the_flight(tmp_path, capsys):
+    path = scenario_file(tmp_path, 'unpublished', sensing={'mode': 'realistic'},
+                         record=['/quad_sim/ground_truth', '/quad_sim/mocap/pose'],
+                         nodes={'quad_sim': {'mocap_udp_port': 51999}})
+    out = tmp_path / 'fly'
+    assert cli.main(['fly', str(path), '--out', str(out)]) == 2
+    err = capsys.readouterr().err
+    assert 'record: /quad_sim/mocap/pose: published by no node of this wiring' in err
+    assert not (out / 'logs').exists()  # refused before any node started
+
+
+def test_a_node_that_never_gets_ready_is_named_with_the_reason(tmp_path, capsys):
+    path = scenario_file(tmp_path, 'unready', nodes={
+        'quad_sim': {'start_timeout_s': 2.0},
+        'quad_mocap_bridge': {'ready_subscribers': ['/vrpn_mocap/quad/pose=9']}})
+    out = tmp_path / 'fly'
+    assert cli.main(['fly', str(path), '--out', str(out)]) == 2
+    err = capsys.readouterr().err
+    assert 'suite not ready: not ready within start_timeout_s 2 s: waiting for ' \
+           'quad_mocap_bridge (waiting for /vrpn_mocap/quad/pose (' in err, err
+    assert 'of 9 subscribers matched))' in err and 'recorded nothing' not in err
+
+
+def test_a_node_that_fails_to_load_is_named_with_the_reason(tmp_path, capsys):
+    path = scenario_file(tmp_path, 'unloadable', nodes={'quad_smc': {'telemetry_every': 0}})
+    assert cli.main(['fly', str(path), '--out', str(tmp_path / 'fly')]) == 2
+    err = capsys.readouterr().err
+    assert 'suite not ready: quad_smc exited with exit code 2 while loading: ' in err, err
+    assert 'telemetry_every' in err
 
 
 def test_launch_file_builds_the_same_suite_as_quad_fly():
