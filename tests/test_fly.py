@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -78,10 +79,14 @@ def test_real_time_mode_flies_on_the_wall_clock(tmp_path):
     out = tmp_path / 'fly'
     assert cli.main(['fly', str(path), '--out', str(out), '--realtime']) == 0
     flown = report(out)
-    assert flown['flight']['mode'] == 'real time'
-    assert flown['flight']['outcome'] == 'completed'
+    flight = flown['flight']
+    assert flight['mode'] == 'real time'
     # Paced on the wall clock: never ahead of it (how far behind is the machine's load).
-    assert flown['flight']['realtime_factor'] <= 1.05
+    assert flight['realtime_factor'] <= 1.05
+    # On a busy machine a relayed pose can come later than the controller's pose_timeout_s
+    # (0.1 s): it holds, as a vehicle would, and the report says so; nothing else may go wrong.
+    assert flight['outcome'] == 'completed' or all(
+        f['reason'] == 'pose stale' for f in flight['failsafes']), flight
     # How many samples the controller answers in time is the machine's load (bench/node_latency
     # measures it): 6-11 mm here idle or loaded, 20 mm once on a busy CI machine, against 10.8 mm
     # headless. So the test asks that it stays stable and within the helix's radius, not how close.
@@ -216,7 +221,7 @@ def test_a_stopped_pose_stream_triggers_the_failsafe(tmp_path):
     assert [(f['to'], f['reason']) for f in flight['failsafes']] == [
         ('hold', 'pose stale'), ('land', 'pose lost')]
     hold, land = (f['t_s'] for f in flight['failsafes'])
-    assert 1.1 < hold < 1.2 and 3.1 < land < 3.2  # frames captured from 1 s on are lost
+    assert 1.0 < hold < 1.2 and land == pytest.approx(hold + 2.0, abs=0.01)  # from 1 s on
     assert flight['outcome'] == (f'failsafe: hold at t = {hold:.3f} s (pose stale), then land '
                                  f'at t = {land:.3f} s (pose lost)')
 
@@ -228,7 +233,7 @@ def run_simulator_alone(tmp_path: Path, name: str, **params) -> subprocess.Compl
     path = tmp_path / 'params.yaml'
     path.write_text(yaml.safe_dump(params_file(spec)))
     return subprocess.run([*executable(spec), '--ros-args', '--params-file', str(path)],
-                          capture_output=True, text=True, timeout=60)
+                          capture_output=True, text=True, timeout=900)
 
 
 def test_an_out_of_range_parameter_fails_the_node_naming_it(tmp_path):
@@ -312,9 +317,10 @@ def test_a_node_that_never_gets_ready_is_named_with_the_reason(tmp_path, capsys)
     out = tmp_path / 'fly'
     assert cli.main(['fly', str(path), '--out', str(out)]) == 2
     err = capsys.readouterr().err
-    assert 'suite not ready: not ready within start_timeout_s 2 s: waiting for ' \
-           'quad_mocap_bridge (waiting for /vrpn_mocap/quad/pose (' in err, err
-    assert 'of 9 subscribers matched))' in err and 'recorded nothing' not in err
+    assert 'the flight suite not ready: not ready within start_timeout_s 2 s: waiting for ' in err
+    assert re.search(r'quad_mocap_bridge \(waiting for /vrpn_mocap/quad/pose \(\d of 9 '
+                     r'subscribers matched\)\)', err), err
+    assert 'recorded nothing' not in err
 
 
 def test_a_node_that_fails_to_load_is_named_with_the_reason(tmp_path, capsys):

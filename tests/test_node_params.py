@@ -24,6 +24,8 @@ from quad_tools.wiring import NodeSpec, params_file
 
 SCENARIO = {'airframe': 'paper_table1', 'controller': 'paper_robust', 'duration_s': 5.0,
             'trajectory': {'type': 'helix'}}
+#: Time-outs that only fire on a real hang: a node loading, and an answer.
+LOAD_S, ANSWER_S = 900.0, 60.0
 
 
 @pytest.fixture
@@ -46,10 +48,12 @@ def start(tmp_path: Path, env: dict[str, str], spec: NodeSpec) -> tuple[subproce
     log = tmp_path / f'{spec.name}.log'
     proc = subprocess.Popen([*executable(spec), '--ros-args', '--params-file', str(params)],
                             stdout=log.open('w'), stderr=subprocess.STDOUT, env=env)
+    # Its parameter services exist once it is loaded (minutes on a cold numba cache).
+    assert wait_for_line(log, 'loaded in ', LOAD_S), log.read_text()
     return proc, log
 
 
-def spin_until(node: rclpy.node.Node, future, timeout: float = 20.0):
+def spin_until(node: rclpy.node.Node, future, timeout: float = ANSWER_S):
     executor = rclpy.executors.SingleThreadedExecutor(context=node.context)
     executor.add_node(node)
     executor.spin_until_future_complete(future, timeout)
@@ -60,7 +64,7 @@ def spin_until(node: rclpy.node.Node, future, timeout: float = 20.0):
 
 def set_one(node: rclpy.node.Node, target: str, name: str, value) -> tuple[bool, str]:
     client = AsyncParameterClient(node, target)
-    assert client.wait_for_services(timeout_sec=20.0), f'{target} has no parameter services'
+    assert client.wait_for_services(timeout_sec=ANSWER_S), f'{target} has no parameter services'
     result = spin_until(node, client.set_parameters([Parameter(name, value=value)]))
     return result.results[0].successful, result.results[0].reason
 
@@ -73,7 +77,7 @@ def stop(proc: subprocess.Popen) -> None:
         proc.kill()
 
 
-def wait_for_line(log: Path, text: str, timeout: float = 10.0) -> bool:
+def wait_for_line(log: Path, text: str, timeout: float = ANSWER_S) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if text in log.read_text():
@@ -93,7 +97,7 @@ def test_simulator_refuses_bad_sets_and_applies_good_ones(tmp_path, env, node):
         pub = node.create_publisher(WrenchStamped, '/quad_sim/disturbance', 10)
         impulse = WrenchStamped()
         impulse.wrench.force.x = 2.0
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + ANSWER_S
         while time.monotonic() < deadline and 'N, 0.3 s' not in log.read_text():
             pub.publish(impulse)
             time.sleep(0.1)

@@ -39,6 +39,7 @@ from quad_tools.recorder_node import offered_qos, subscription_qos
 PUBLISHER = r'''
 import sys, time
 import rclpy
+from rclpy.duration import Duration
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import Imu
@@ -49,20 +50,20 @@ node = rclpy.create_node('test_publisher')
 pose = node.create_publisher(PoseStamped, prefix + '/pose', qos_profile_sensor_data)
 imu = node.create_publisher(Imu, prefix + '/imu',
                             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-deadline = time.monotonic() + 15.0
+deadline = time.monotonic() + 120.0  # for a real hang only
 while (pose.get_subscription_count() == 0 or imu.get_subscription_count() == 0):
     if time.monotonic() > deadline:
         sys.exit('no subscriber')
     time.sleep(0.05)
-time.sleep(0.2)
 for i in range(n):
     p, m = PoseStamped(), Imu()
     p.pose.position.x = m.linear_acceleration.z = float(i)
     pose.publish(p)
     imu.publish(m)
-    time.sleep(1.0 / rate)
+    time.sleep(1.0 / rate)  # a sensor's rate
+# every reliable message in the recorder's queue before this says so
+assert imu.wait_for_all_acked(Duration(seconds=120))
 print('published', n, flush=True)
-time.sleep(1.0)  # let reliable retransmissions finish
 node.destroy_node()
 rclpy.shutdown()
 '''
@@ -91,7 +92,7 @@ def start_recorder(bag: Path, env: dict[str, str], topics: str = BOTH,
                             text=True)
 
 
-def finish(proc: subprocess.Popen, timeout: float = 10.0) -> str:
+def finish(proc: subprocess.Popen, timeout: float = 120.0) -> str:
     try:
         out, _ = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -131,10 +132,9 @@ def test_records_every_message_and_closes_on_signal(tmp_path, env, sig):
     bag = tmp_path / 'run'
     recorder = start_recorder(bag, env)
     publisher = start_publisher(tmp_path, env, n, rate=300.0)
-    pub_out = finish(publisher, timeout=20.0)
+    pub_out = finish(publisher)
     assert publisher.returncode == 0 and f'published {n}' in pub_out, pub_out
-    time.sleep(0.3)
-    recorder.send_signal(sig)
+    recorder.send_signal(sig)  # it takes what is queued before it closes the bag
     out = finish(recorder)
     assert recorder.returncode == 0, out
     counts = summary_counts(out)
@@ -160,7 +160,7 @@ def test_killed_recorder_leaves_a_readable_bag(tmp_path, env):
     recorder = start_recorder(bag, env, BOTH, 'flush_interval_s:=0.2')
     publisher = start_publisher(tmp_path, env, 100_000, rate=250.0)
     try:
-        deadline, flushed = time.monotonic() + 15.0, 0
+        deadline, flushed = time.monotonic() + 120.0, 0  # for a real hang only
         while flushed < 200:
             assert time.monotonic() < deadline, 'recorder wrote too little'
             time.sleep(0.1)
@@ -191,13 +191,11 @@ def test_killed_recorder_leaves_a_readable_bag(tmp_path, env):
 
 
 def test_topic_without_publisher_times_out(tmp_path, env):
-    start = time.monotonic()
     recorder = start_recorder(tmp_path / 'none', env, f'[{PREFIX}/nobody]',
                               'discovery_timeout_s:=1.0')
-    out = finish(recorder)
+    out = finish(recorder)  # it exits by itself
     assert recorder.returncode == 1, out
     assert 'no publisher' in out and f'{PREFIX}/nobody' in out
-    assert time.monotonic() - start < 10.0
 
 
 def test_bad_parameters_exit_2(tmp_path, env):

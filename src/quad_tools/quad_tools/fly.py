@@ -225,7 +225,7 @@ def _watch(procs: dict[str, subprocess.Popen], logs: Path,
     outcome = SIM_EXIT.get(code, f'simulator exited with {_how(code)}')
     if code == 4:
         errors = [ln for ln in _read(logs / 'quad_sim.log').splitlines() if 'not ready' in ln]
-        outcome += ': ' + (errors[-1].split('] ', 2)[-1] if errors else 'see quad_sim.log')
+        outcome += ': ' + (errors[-1].split(']: ', 1)[-1] if errors else 'see quad_sim.log')
     return outcome
 
 
