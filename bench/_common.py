@@ -7,6 +7,8 @@ import os
 from collections.abc import Callable
 
 import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental.events_executor import EventsExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
@@ -18,8 +20,13 @@ def host_load() -> str:
     return f'load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores'
 
 
+def executor(events: bool) -> rclpy.executors.Executor:
+    """rclpy's C++ events executor (as the suite's nodes spin), or its Python one."""
+    return EventsExecutor() if events else rclpy.executors.SingleThreadedExecutor()
+
+
 def serve_echo(name: str, msg_type: type, topic: str, qos: QoSProfile, reply_topic: str,
-               reply: Callable[[], JointState]) -> None:
+               reply: Callable[[], JointState], events: bool = False) -> None:
     """Answer each message on ``topic`` at once with ``reply()`` stamped like it, on
     ``reply_topic`` (reliable), until Ctrl-C."""
     rclpy.init()
@@ -32,7 +39,10 @@ def serve_echo(name: str, msg_type: type, topic: str, qos: QoSProfile, reply_top
         pub.publish(out)
 
     node.create_subscription(msg_type, topic, answer, qos)
+    spinner = executor(events)
+    spinner.add_node(node)
     try:
-        rclpy.spin(node)
-    except KeyboardInterrupt:
+        while rclpy.ok():  # the events executor's spin() does not see rclpy's shutdown
+            spinner.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -10,9 +10,13 @@ A node's life, as its log tells it:
 3. ``ready``: each publisher named in its ``ready_subscribers`` parameter has matched that many
    subscriptions, and each node named in ``ready_nodes`` says it is ready. Until then the node
    says what it waits for, on ``~/ready`` (a latched String) and in the log;
-4. on SIGINT, SIGTERM or SIGHUP, or when the node ends itself (SystemExit): every reliable
-   message it sent is acknowledged by its subscribers (the recorder) before it exits, and it
-   logs ``sent: {topic: count}``; no traceback on a normal stop.
+4. on SIGINT, SIGTERM or SIGHUP, or when the node ends itself (:meth:`SuiteNode.finish`):
+   every reliable message it sent is acknowledged by its subscribers (the recorder) before it
+   exits, and it logs ``sent: {topic: count}``; no traceback on a normal stop.
+
+A node is spun by rclpy's C++ events executor (several times cheaper per message than the
+Python executors, which lockstep feels), unless it has a guard condition, which that executor
+does not support (the bridge's UDP input).
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.exceptions import NameValidationException, ParameterException
 from rclpy.executors import ExternalShutdownException
+from rclpy.experimental.events_executor import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
@@ -110,6 +115,13 @@ class SuiteNode(Node):
 
     #: Set by :func:`run` once the node is loaded.
     readiness: Readiness
+    #: Set by :meth:`finish`: the node's spin ends with this exit code.
+    exit_code: int | None = None
+
+    def finish(self, code: int) -> None:
+        """End the node's run with ``code`` once the callback returns (raising SystemExit from
+        a callback makes the events executor log it as a fatal error)."""
+        self.exit_code = code
 
     def create_publisher(self, *args: Any, **kwargs: Any) -> Publisher:
         kwargs.setdefault('publisher_class', CountingPublisher)
@@ -248,7 +260,7 @@ def run(make_node: Callable[[], Node], name: str, args: list[str] | None = None)
             node.get_logger().info(f'loaded in {time.monotonic() - loading.start:.1f} s '
                                    f'({jit_summary()})')
             node.readiness = Readiness(node)
-            _spin(node, stop)
+            code = _spin(node, stop)
         except SystemExit as exc:
             code = int(exc.code or 0)
         except (ConfigError, ParameterException, NameValidationException) as exc:
@@ -264,16 +276,20 @@ def run(make_node: Callable[[], Node], name: str, args: list[str] | None = None)
     return code
 
 
-def _spin(node: Node, stop: _StopSignals) -> None:
-    """Until a stop signal, or until the context is shut down from elsewhere (a normal stop
-    too: no ExternalShutdownException traceback)."""
-    executor = rclpy.executors.SingleThreadedExecutor()
+def _spin(node: Node, stop: _StopSignals) -> int:
+    """Until a stop signal, the node's :meth:`~SuiteNode.finish` or the context shut down from
+    elsewhere (a normal stop too: no ExternalShutdownException traceback); the exit code."""
+    guarded = next(iter(node.guards), None) is not None
+    executor = rclpy.executors.SingleThreadedExecutor() if guarded else EventsExecutor()
     executor.add_node(node)
     try:
-        while not stop.requested and rclpy.ok():
+        while not stop.requested and rclpy.ok() and getattr(node, 'exit_code', None) is None:
             executor.spin_once(timeout_sec=STOP_POLL_S)
     except ExternalShutdownException:
         pass
+    finally:
+        executor.shutdown()
+    return getattr(node, 'exit_code', None) or 0
 
 
 def _finish(node: Node) -> None:

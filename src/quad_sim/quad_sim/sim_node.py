@@ -178,7 +178,8 @@ class SimNode(SuiteNode):
             self.pub_imu.publish(msg)
         self._held_imu, self._echo_ns = [], None
 
-    def _advance(self) -> None:
+    def _advance(self) -> bool:
+        """Integrate one step; False once the flight is over."""
         self.plant.advance(self.x, self.voltage, self.t, self.scenario.substeps)
         self.k += 1
         tenth = int(10 * self.t / self.scenario.duration_s)
@@ -190,10 +191,13 @@ class SimNode(SuiteNode):
             wall = time.monotonic() - self._first_wall
             self.get_logger().info(f'done: {self.t:.3f} s simulated in {wall:.3f} s '
                                    f'(realtime_factor: {self.t / max(wall, 1e-9):.3f})')
-            raise SystemExit(0)
+            self.finish(0)
+        return self.exit_code is None
 
     def _realtime_tick(self) -> None:
         """Real time: once the suite is ready, the steps the wall clock says are due."""
+        if self.exit_code is not None:
+            return
         now = time.monotonic()
         if self._start_wall is None:
             if not self._ready():
@@ -205,7 +209,8 @@ class SimNode(SuiteNode):
             due = MAX_CATCH_UP
         for _ in range(due):
             self._publish_step()
-            self._advance()
+            if not self._advance():
+                return
 
     def _ready(self) -> bool:
         """The suite is ready, and a controller's commands reach this node."""
@@ -219,10 +224,12 @@ class SimNode(SuiteNode):
             self.get_logger().error(
                 f'not ready within start_timeout_s {self.cfg.start_timeout_s:g} s: waiting '
                 f'for {", ".join(waiting)}')
-            raise SystemExit(NOT_READY)
+            self.finish(NOT_READY)
 
     def _watchdog(self) -> None:
         """Lockstep: start once the suite is ready; give up past the timeout."""
+        if self.exit_code is not None:
+            return
         now = time.monotonic()
         if not self._started:
             if self._ready():
@@ -231,7 +238,7 @@ class SimNode(SuiteNode):
         if now - self._sent_wall > self.cfg.lockstep_timeout_s:
             self.get_logger().error(f'controller lost: no motor command for t = {self.t:.3f} s '
                                     f'within {self.cfg.lockstep_timeout_s:g} s')
-            raise SystemExit(CONTROLLER_LOST)
+            self.finish(CONTROLLER_LOST)
 
     # --- inputs -----------------------------------------------------------------------------
 
@@ -257,8 +264,8 @@ class SimNode(SuiteNode):
                                    f'({self.bad_commands} so far)', throttle_duration_sec=1.0)
             return
         self.voltage = voltage[None, :]
-        if self.cfg.lockstep and m.stamp_ns(msg.header.stamp) == m.stamp_ns(m.to_time(self.t)):
-            self._advance()
+        if self.cfg.lockstep and m.stamp_ns(msg.header.stamp) == m.stamp_ns(m.to_time(self.t)) \
+                and self._advance():
             self._publish_step()
 
     def _on_impulse(self, msg: WrenchStamped) -> None:

@@ -145,7 +145,7 @@ class Recorder(SuiteNode):
             if not self._subscriptions_by_topic:
                 self.get_logger().error(f'no publisher within discovery_timeout_s on '
                                         f'{", ".join(self.pending)}; nothing to record')
-                raise SystemExit(NO_TOPICS)
+                return self.finish(NO_TOPICS)
             self.get_logger().warning(f'no publisher within discovery_timeout_s on '
                                       f'{", ".join(self.pending)}; recording them if they '
                                       'appear')

@@ -7,6 +7,7 @@ so a file written here reads like one from ``ros2 bag record``.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import tempfile
@@ -112,10 +113,17 @@ def _scalar(value: Any) -> str:
     if isinstance(value, float):
         return repr(value)
     text = str(value)
-    plain = (text and text == text.strip() and '\n' not in text and ': ' not in text
-             and ' #' not in text and text[0] not in '!&*-?[]{}|>\'"%@`,#:'
-             and yaml.safe_load(text) == text)
-    return text if plain else json.dumps(text)
+    return text if _plain(text) else json.dumps(text)
+
+
+@functools.lru_cache(maxsize=4096)
+def _plain(text: str) -> bool:
+    """Whether ``text`` reads back as itself unquoted. Cached: the recorder rewrites the same
+    names and QoS strings twice a second, and YAML-parsing each took a core's worth of CPU from
+    a lockstep flight."""
+    return bool(text and text == text.strip() and '\n' not in text and ': ' not in text
+                and ' #' not in text and text[0] not in '!&*-?[]{}|>\'"%@`,#:'
+                and yaml.safe_load(text) == text)
 
 
 def _lines(value: Any, indent: int) -> list[str]:
