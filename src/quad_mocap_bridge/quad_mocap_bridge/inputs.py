@@ -6,8 +6,8 @@ received_ns)`` and lost samples to ``on_occluded(body)``, always from the execut
 watcher thread only waits for the UDP socket to become readable, wakes the executor through a
 guard condition, and sleeps until the executor has emptied the socket: the two never contend
 for the GIL, which under a flood of datagrams would cut the throughput tenfold. Should a wake-up
-go unanswered for :data:`REARM_S`, the watcher wakes the executor again (counted: ``rearms``),
-so a lost wake-up costs a second, never the stream.
+go unanswered for :data:`REARM_S`, the watcher wakes the executor again (counted: ``rearms``):
+a wake-up can be lost (below), and then costs a few milliseconds, never the stream.
 
 Each datagram's receive time is the kernel's (``SO_TIMESTAMPNS``, read with ``recvmsg``), not
 the moment the executor got to it, so a backlog on a busy machine keeps the spacing the speed
@@ -40,8 +40,12 @@ REPLAY_BATCH = 500
 DRAIN_BATCH = 200
 #: Socket receive buffer: about a second of a 100-body, 1 kHz stream.
 RECEIVE_BUFFER = 1 << 22
-#: A wake-up of the executor unanswered this long is sent again.
-REARM_S = 1.0
+#: rmw_fastrtps 8.4 (Jazzy) loses a guard condition triggered from another thread while the
+#: executor, woken by something else, reads and resets its guard conditions (the check and the
+#: reset are not one step; ros2/rmw_fastrtps#895): the drain never came and the stream froze
+#: for good. So a wake-up unanswered this long is sent again: a lost one costs this much
+#: latency, not the stream.
+REARM_S = 0.005
 #: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS), which Python 3.11 does not export; its
 #: ancillary data is a struct timespec on the system (real-time) clock.
 SO_TIMESTAMPNS = getattr(socket, 'SO_TIMESTAMPNS', 35)
@@ -89,7 +93,6 @@ class UdpInput:
         #: Set while the socket is the watcher's to wait on (the executor has emptied it).
         self._idle = threading.Event()
         self._idle.set()
-        self._woken = time.monotonic()
         self._guard = node.create_guard_condition(self._drain)
         self._thread = threading.Thread(target=self._watch, name='vicon_udp', daemon=True)
         self._thread.start()
@@ -98,10 +101,9 @@ class UdpInput:
         poller = select.poll()  # not select(): it fails on descriptors above 1023
         poller.register(self.sock, select.POLLIN)
         while not self._stop.is_set():
-            if not self._idle.wait(0.2):
-                if time.monotonic() - self._woken > REARM_S:
-                    self.rearms += 1
-                    self._wake()
+            if not self._idle.wait(REARM_S):
+                self.rearms += 1  # the drain is late: its wake-up may have been lost
+                self._wake()
                 continue
             try:
                 readable = poller.poll(200)
@@ -112,7 +114,6 @@ class UdpInput:
                 self._wake()
 
     def _wake(self) -> None:
-        self._woken = time.monotonic()
         self._guard.trigger()
 
     def _drain(self) -> None:

@@ -15,15 +15,13 @@ from dataclasses import dataclass
 import numpy as np
 from geometry_msgs.msg import PoseStamped, QuaternionStamped, WrenchStamped
 from nav_msgs.msg import Odometry, Path
-from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from quad_core import messages as m
 from quad_core.config import spec
-from quad_core.nodes import run, take_all
+from quad_core.nodes import LATCHED, RELIABLE, SuiteNode, run, take_all
 from quad_core.params import declare
 from quad_core.rotation import quat_from_euler
 from quad_core.scenario import load_sections
@@ -32,12 +30,10 @@ from quad_smc.flight import STATES, FlightConfig, FlightPlan
 from quad_smc.onboard import Onboard, Step
 from quad_smc.scenario import SmcScenario
 
-#: Reliable with a deep history, so that a recorder that lags behind is never starved.
-RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SURFACES = ['s_x', 's_y', 's_z', 's_theta', 's_phi', 's_psi']
 COMMANDS = ('arm', 'takeoff', 'start_mission', 'hold', 'land', 'disarm', 'kill')
+#: The reasons of the flight manager's failsafe transitions.
+FAILSAFES = ('pose stale', 'pose lost', 'geofence')
 
 
 @dataclass(frozen=True)
@@ -70,7 +66,7 @@ class SmcParams:
     flight: FlightConfig = spec(FlightConfig())
 
 
-class SmcNode(Node):
+class SmcNode(SuiteNode):
     """Thin wrapper around :class:`quad_smc.onboard.Onboard`."""
 
     def __init__(self) -> None:
@@ -99,14 +95,14 @@ class SmcNode(Node):
         self.pub_state = pub(String, '/quad_smc/flight_state', LATCHED)
         self.pub_paths = (pub(Path, '/quad_smc/path/desired', RELIABLE),
                           pub(Path, '/quad_smc/path/actual', RELIABLE))
+        sensors = self.sensor_qos()
         if cfg.state_source == 'estimator':
             self._pose_sub = self.create_subscription(PoseStamped, cfg.pose_topic,
-                                                      self._on_pose, qos_profile_sensor_data)
-            self._imu_sub = self.create_subscription(Imu, cfg.imu_topic, self._on_imu,
-                                                     qos_profile_sensor_data)
+                                                      self._on_pose, sensors)
+            self._imu_sub = self.create_subscription(Imu, cfg.imu_topic, self._on_imu, sensors)
         if cfg.state_source == 'ground_truth' or cfg.initialize_from_truth:
-            self.create_subscription(Odometry, '/quad_sim/ground_truth', self._on_truth,
-                                     RELIABLE)
+            self._truth_sub = self.create_subscription(Odometry, '/quad_sim/ground_truth',
+                                                       self._on_truth, RELIABLE)
         for name in COMMANDS:
             self.create_service(Trigger, f'~/{name}', self._service(name))
         if cfg.trigger == 'timer':
@@ -156,7 +152,12 @@ class SmcNode(Node):
             self._drop('imu')
             return None
         if self.cfg.initialize_from_truth and not self._initialized:
-            return None  # the simulator re-sends this step once the ground truth has arrived
+            # The simulator sent this step's ground truth first; the executor may serve the
+            # IMU before it.
+            for truth, _ in take_all(self._truth_sub):
+                self._on_truth(truth)
+            if not self._initialized:
+                return None
         self.onboard.on_imu(t, gyro, accel)
         return t
 
@@ -196,14 +197,24 @@ class SmcNode(Node):
         self._steps += 1
         if self._steps % self.cfg.telemetry_every == 0 and step.active[0]:
             self._publish_telemetry(step)
-        for e in self.onboard.flight.events[self._logged:]:
-            self.get_logger().info(f'flight state: {e.before} -> {e.after} at t = {e.t:.6f} s '
-                                   f'({e.reason})')
-        self._logged = len(self.onboard.flight.events)
+        if len(self.onboard.flight.events) > self._logged:
+            self._log_transitions()
         state = STATES[step.flight_state[0]]
         if state != self._flight_state:
             self._flight_state = state
             self.pub_state.publish(String(data=state.value))
+
+    def _log_transitions(self) -> None:
+        """``flight state: A -> B at t = T s (reason)`` for each new transition (./quad fly
+        reads these lines for its outcome), a failsafe's as a warning."""
+        events = self.onboard.flight.events
+        for e in events[self._logged:]:
+            line = f'flight state: {e.before} -> {e.after} at t = {e.t:.6f} s ({e.reason})'
+            if e.reason in FAILSAFES:
+                self.get_logger().warning(line)
+            else:
+                self.get_logger().info(line)
+        self._logged = len(events)
 
     def _publish_telemetry(self, step: Step) -> None:
         t, cmd, stamp = step.t, step.command[0], m.to_time(step.t)
@@ -244,6 +255,27 @@ class SmcNode(Node):
             if path.poses:
                 path.header = path.poses[-1].header
                 pub.publish(path)
+
+
+def rehearse(scenario: SmcScenario, steps: int = 3) -> None:
+    """A few steps of throwaway onboard stacks, on the estimator and on ground truth, fed as
+    the node feeds them, so that every kernel a flight calls is loaded from numba's cache (or
+    compiled) now."""
+    level, gravity = np.array([1.0, 0.0, 0.0, 0.0]), np.array([0.0, 0.0, 9.81])
+    period = 1.0 / scenario.control_rate_hz
+    for use_estimator in (True, False):
+        onboard = Onboard(scenario, FlightConfig(), use_estimator, FlightPlan())
+        still = np.zeros((1, 3))
+        start = onboard.law.trajectory.sample(0.0).position[:1].copy()
+        truth = VehicleState(start, still, still, still)
+        onboard.warm_up()
+        onboard.initialize(0.0, truth)
+        for k in range(steps):
+            t = k * period
+            onboard.on_truth(t, truth)
+            onboard.on_pose(t, truth.position[0], level)
+            onboard.on_imu(t, np.zeros(3), gravity)
+            onboard.step(t)
 
 
 def _truth_state(msg: Odometry) -> tuple[float, VehicleState]:
