@@ -8,7 +8,6 @@ import math
 import struct
 import tracemalloc
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -16,6 +15,7 @@ import yaml
 
 from quad_tools import campaign_report, cli, compare, evaluate, plots, replay, report
 from quad_tools import scenario as tools_scenario
+from quad_tools.fly import Flight
 from quad_tools.report import write_report
 from quad_tools.runner import Recording, prepare_file, simulate
 
@@ -479,7 +479,7 @@ def test_an_empty_out_folder_is_used(tmp_path, no_plots):
 def test_the_memory_estimate_covers_a_recorded_run(tmp_path):
     """The memory a recorded run holds grows by at most BYTES_PER_STEP a control step (the
     simulation and the timeseries.csv table; the plots are decimated), and by not much less:
-    measured 368 + 263 bytes."""
+    measured 799 bytes."""
     peaks = {}
     for duration in (2.0, 6.0):
         path = short_scenario(tmp_path, 'pelican_disturbance_x', f'mem_{duration:g}',
@@ -518,8 +518,7 @@ def test_a_flight_that_disarms_before_settle_gives_a_report_with_a_note(tmp_path
 
     def flown(scenario, scenario_path, out, progress, lockstep):
         recording_to_bag(early, out / 'bag')
-        return SimpleNamespace(outcome='completed', exit_codes={}, wall_s=1.0,
-                               realtime_factor=1.0)
+        return Flight(outcome='completed', exit_codes={}, wall_s=1.0, realtime_factor=1.0)
     monkeypatch.setattr(cli, 'fly', flown)
     out = tmp_path / 'out'
     assert cli.main(['fly', str(path), '--out', str(out)]) == 0

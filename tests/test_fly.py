@@ -22,7 +22,6 @@ import pytest
 import yaml
 from rosbags.highlevel import AnyReader
 
-from quad_smc.trajectory import HelixConfig
 from quad_tools import cli, evaluate, plots
 from quad_tools.fly import executable
 from quad_tools.wiring import NodeSpec, params_file
@@ -88,10 +87,10 @@ def test_real_time_mode_flies_on_the_wall_clock(tmp_path):
     assert flight['outcome'] == 'completed' or all(
         f['reason'] == 'pose stale' for f in flight['failsafes']), flight
     # How many samples the controller answers in time is the machine's load (bench/node_latency
-    # measures it): 6-11 mm here idle or loaded, 20 mm once on a busy CI machine, against 10.8 mm
-    # headless. So the test asks that it stays stable and within the helix's radius, not how close.
+    # measures it): 6-11 mm RMSE here idle or beside three busy loops, against 10.8 mm headless,
+    # but 30-180 mm with the 2 cores at a load average of 7, where the controller answered 190 of
+    # 1500 IMU samples. So the test asks that it stays stable, not how close it tracks.
     assert not flown['diverged']
-    assert flown['max_error_m'] < HelixConfig().radius_m
 
 
 def test_demo_flies_the_node_suite_into_its_folder(tmp_path, monkeypatch):
@@ -221,7 +220,9 @@ def test_a_stopped_pose_stream_triggers_the_failsafe(tmp_path):
     assert [(f['to'], f['reason']) for f in flight['failsafes']] == [
         ('hold', 'pose stale'), ('land', 'pose lost')]
     hold, land = (f['t_s'] for f in flight['failsafes'])
-    assert 1.0 < hold < 1.2 and land == pytest.approx(hold + 2.0, abs=0.01)  # from 1 s on
+    # Both count from the last pose (just before 1 s): stale past pose_timeout_s (0.1 s), lost
+    # past land_timeout_s (2 s).
+    assert 1.0 < hold < 1.2 and land == pytest.approx(hold - 0.1 + 2.0, abs=0.01)
     assert flight['outcome'] == (f'failsafe: hold at t = {hold:.3f} s (pose stale), then land '
                                  f'at t = {land:.3f} s (pose lost)')
 

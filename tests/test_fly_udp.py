@@ -101,15 +101,17 @@ def test_the_udp_input_survives_a_lost_wake_up(env, monkeypatch):
         return guard
     monkeypatch.setattr(Node, 'create_guard_condition', losing)
     port = free_port()
+    # The datagrams go back to back, microseconds apart by the kernel's receive stamps, so the
+    # body keeps still (any step would be a speed outlier) and a repeated pose is no occlusion.
     rclpy.init(args=['--ros-args', '-p', 'source:=udp', '-p', 'udp.address:=127.0.0.1',
-                     '-p', f'udp.port:={port}'])
+                     '-p', 'udp.repeat_is_occlusion:=false', '-p', f'udp.port:={port}'])
     try:
         node = BridgeNode()
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sender:
             for frame in range(1, 11):
-                obj = object_of('quad', np.array([0.001 * frame, 0.0, 1.0]),
+                obj = object_of('quad', np.array([0.0, 0.0, 1.0]),
                                 np.array([1.0, 0.0, 0.0, 0.0]))
                 sender.sendto(encode(frame, [obj]), ('127.0.0.1', port))
         counters = node.conditioner.counters

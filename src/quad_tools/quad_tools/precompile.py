@@ -89,10 +89,11 @@ def fly(sc: Scenario) -> None:
 
 def bridge() -> None:
     """The Vicon UDP path, emitter to conditioner, and a Nexus file read for replay."""
-    receiver, conditioner = ViconReceiver(UdpConfig(stamp='frame')), PoseConditioner()
+    receiver, conditioner = ViconReceiver(UdpConfig(stamp='frame'), {'quad'}), PoseConditioner()
     for frame in range(1, STEPS + 1):
         obj = object_of('quad', np.array([0.1 * frame, 0.0, 1.0]), np.array([1.0, 0, 0, 0]))
         got = receiver.receive(encode(frame, [obj]), '127.0.0.1', frame * 10_000_000)
+        assert got.poses, got  # the body is configured: its pose is parsed, as in the node
         for pose in got.poses:
             conditioner.condition(got.stamp_ns * 1e-9, pose.position, pose.quaternion,
                                   frame * 0.01)

@@ -21,10 +21,11 @@ DEFAULT_TOPICS = (
     '/quad_smc/flight_state',
 )
 NODE_NAMES = ('recorder', 'quad_mocap_bridge', 'quad_smc', 'quad_sim')
-#: Bytes a fully recorded flight holds per control step at its peak: 368 for the recording and
-#: the reference sampled for the whole run, 263 more for the table timeseries.csv is written
-#: from (tracemalloc, tests/test_cli.py::test_the_memory_estimate_covers_a_recorded_run).
-BYTES_PER_STEP = 640
+#: Bytes a fully recorded flight holds per control step at its peak: the recording (its command
+#: records hold every stage's output) and the reference sampled for the whole run, and the table
+#: timeseries.csv is written from; measured 799 (tracemalloc,
+#: tests/test_cli.py::test_the_memory_estimate_covers_a_recorded_run).
+BYTES_PER_STEP = 840
 
 
 @dataclass(frozen=True)
