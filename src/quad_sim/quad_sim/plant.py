@@ -132,11 +132,15 @@ def rk4_step(x: np.ndarray, voltage: np.ndarray, p: np.ndarray, sched: np.ndarra
 
 
 @njit(cache=True)
-def ground_contact(x: np.ndarray, model: int) -> None:
-    """Rest on z = 0: the landing gear stops the vehicle, levels it and keeps its yaw."""
+def ground_contact(x: np.ndarray, model: int, impulse: np.ndarray, landing: bool) -> None:
+    """Rest on z = 0: the landing gear stops the vehicle, levels it and keeps its yaw. When
+    ``landing`` (it comes from the air), the velocity it takes away is added to ``impulse``
+    (3,), m/s, for the IMU to feel; resting, the IMU already feels the ground's support."""
     if x[POS + 2] >= 0.0:
         return
     x[POS + 2] = 0.0
+    for a in range(3):
+        impulse[a] -= x[VEL + a] if landing else 0.0
     x[VEL:VEL + 3] = 0.0
     x[RATE:RATE + 3] = 0.0
     if model == RIGID_BODY:
@@ -148,19 +152,21 @@ def ground_contact(x: np.ndarray, model: int) -> None:
 
 @njit(cache=True)
 def _advance_one(x: np.ndarray, voltage: np.ndarray, p: np.ndarray, sched: np.ndarray,
-                 t: float, dt: float, steps: int, model: int, ground: bool) -> None:
+                 t: float, dt: float, steps: int, model: int, ground: bool,
+                 impulse: np.ndarray) -> None:
     scratch = np.empty((5, STATE_SIZE))
     for k in range(steps):
+        landing = x[POS + 2] > 0.0
         rk4_step(x, voltage, p, sched, t + k * dt, dt, model, scratch)
         if ground:
-            ground_contact(x, model)
+            ground_contact(x, model, impulse, landing)
 
 
 def _advance(x: np.ndarray, voltage: np.ndarray, p: np.ndarray, forces: np.ndarray, t: float,
-             dt: float, steps: int, model: int, ground: bool) -> None:
+             dt: float, steps: int, model: int, ground: bool, impulse: np.ndarray) -> None:
     # Not named `sched`: numba's parallel lowering reserves that name.
     for i in prange(x.shape[0]):
-        _advance_one(x[i], voltage[i], p[i], forces, t, dt, steps, model, ground)
+        _advance_one(x[i], voltage[i], p[i], forces, t, dt, steps, model, ground, impulse[i])
 
 
 _advance_serial, _advance_parallel = serial_and_parallel(_advance)
@@ -202,6 +208,11 @@ class Plant:
     #: Whether the vehicle rests on z = 0.
     ground_contact: bool = True
 
+    def __post_init__(self) -> None:
+        #: (N, 3) world velocity the ground has taken away that the IMU has not felt yet, m/s
+        #: (:class:`quad_sim.sensors.SensorSuite` spreads it over the landing gear's give).
+        self.ground_impulse = np.zeros((self.params.shape[0], 3))
+
     def initial_state(self, position: np.ndarray, velocity: np.ndarray | None = None,
                       yaw: float = 0.0, hovering: bool = False) -> np.ndarray:
         """(N, 17) level state; rotors stopped, or spinning at each vehicle's hover speed."""
@@ -222,7 +233,7 @@ class Plant:
         """Integrate ``steps`` RK4 steps from time t, in place, holding the motor voltages."""
         run = _advance_parallel if x.shape[0] >= PARALLEL_FROM else _advance_serial
         run(x, np.ascontiguousarray(voltage, dtype=float), self.params, self.disturbances, t,
-            self.step_s, steps, MODELS[self.model], self.ground_contact)
+            self.step_s, steps, MODELS[self.model], self.ground_contact, self.ground_impulse)
 
     def observe(self, x: np.ndarray) -> VehicleState:
         """The true state as a controller sees it (Euler angles and Euler rates)."""

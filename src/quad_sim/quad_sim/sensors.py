@@ -25,6 +25,8 @@ from quad_sim.plant import ATT, MODELS, PAPER, POS, RATE, STATE_SIZE, VEL, Plant
 
 #: Stamps closer than this are the same instant, s.
 TIME_EPS = 1e-9
+#: The landing gear's give: the IMU feels a touchdown's stop spread over about this time, s.
+CONTACT_S = 0.02
 
 
 # --- configuration -------------------------------------------------------------------------------
@@ -155,8 +157,9 @@ def _attitude(x: np.ndarray, model: int) -> tuple:
 
 @njit(cache=True)
 def _true_imu(x: np.ndarray, p: np.ndarray, forces: np.ndarray, t: float, model: int,
-              ground: bool, gyro: np.ndarray, accel: np.ndarray) -> None:
-    """Body rates and specific force Rᵀ (a − g) from the plant derivative, per vehicle."""
+              ground: bool, contact: np.ndarray, gyro: np.ndarray, accel: np.ndarray) -> None:
+    """Body rates and specific force Rᵀ (a − g) from the plant derivative, per vehicle, with
+    the (N, 3) world acceleration ``contact`` of the ground stopping it added."""
     dx = np.empty(STATE_SIZE)
     hold = np.zeros(4)  # the rotor lag does not enter the acceleration
     for i in range(x.shape[0]):
@@ -165,7 +168,8 @@ def _true_imu(x: np.ndarray, p: np.ndarray, forces: np.ndarray, t: float, model:
         if ground and x[i, POS + 2] <= 0.0 and a[2] <= 0.0:
             a = (0.0, 0.0, 0.0)  # resting on the ground: the contact force holds it
         q, w = _attitude(x[i], model)
-        f = _rotate_inverse(q, (a[0], a[1], a[2] + p[i, prm.GRAVITY]))
+        f = _rotate_inverse(q, (a[0] + contact[i, 0], a[1] + contact[i, 1],
+                                a[2] + contact[i, 2] + p[i, prm.GRAVITY]))
         for k in range(3):
             gyro[i, k] = w[k]
             accel[i, k] = f[k]
@@ -181,11 +185,15 @@ def _true_pose(x: np.ndarray, model: int, position: np.ndarray, quaternion: np.n
             quaternion[i, k] = q[k]
 
 
-def true_imu(plant: Plant, x: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-    """Noise-free (gyro, accel) of the (N, 17) plant state x at time t, each (N, 3)."""
+def true_imu(plant: Plant, x: np.ndarray, t: float,
+             contact: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Noise-free (gyro, accel) of the (N, 17) plant state x at time t, each (N, 3), with the
+    (N, 3) world acceleration ``contact`` of the ground stopping the vehicle (none if None)."""
     gyro, accel = np.empty((x.shape[0], 3)), np.empty((x.shape[0], 3))
+    if contact is None:
+        contact = np.zeros((x.shape[0], 3))
     _true_imu(x, plant.params, plant.disturbances, t, MODELS[plant.model], plant.ground_contact,
-              gyro, accel)
+              contact, gyro, accel)
     return gyro, accel
 
 
@@ -341,16 +349,28 @@ class SensorSuite:
 
     def _imu(self, t: float, x: np.ndarray, passed: int) -> ImuSample:
         cfg = self.sensing.imu
-        root_dt = math.sqrt(max(t - self._last_imu_t, 0.0))
+        dt = max(t - self._last_imu_t, 0.0)
+        root_dt = math.sqrt(dt)
         self._last_imu_t = t
         # One draw per instant passed, lost ones included: each instant keeps its noise.
         z = self._imu_rng.standard_normal((passed, self.batch, 12))[-1, self.rows]
-        gyro, accel = true_imu(self.plant, x, t)
+        gyro, accel = true_imu(self.plant, x, t, self._contact(dt))
         _corrupt(gyro, self.gyro_bias, z[:, 0:3], cfg.gyro_bias_walk_rad_s2 * root_dt,
                  z[:, 6:9], cfg.gyro_noise_rad_s)
         _corrupt(accel, self.accel_bias, z[:, 3:6], cfg.accel_bias_walk_m_s3 * root_dt,
                  z[:, 9:12], cfg.accel_noise_m_s2)
         return ImuSample(t, gyro, accel)
+
+    def _contact(self, dt: float) -> np.ndarray:
+        """The (N, 3) acceleration of the ground stopping the vehicle felt over the dt since
+        the last IMU sample: the impulse the plant's contact imposed at once, spread over the
+        landing gear's give (:data:`CONTACT_S`), so it integrates to the velocity it took."""
+        impulse = self.plant.ground_impulse
+        if dt <= 0.0 or not impulse.any():
+            return np.zeros_like(impulse)
+        felt = impulse * (1.0 - math.exp(-dt / CONTACT_S))
+        impulse -= felt
+        return felt / dt
 
     def _capture(self, t: float, x: np.ndarray) -> None:
         cfg = self.sensing.mocap

@@ -4,6 +4,16 @@ disarmed → armed → takeoff → mission → land → disarmed, plus hold. Com
 failsafes move to hold (pose stale), then land (pose stale for longer, or out of the geofence).
 The kill switch stops the motors from any state.
 
+A landing descends at ``land_speed_m_s`` to ``land_crawl_altitude_m`` and then crawls at
+``land_crawl_speed_m_s`` on below the ground until the land detector says landed; only then do
+the motors stop. The detector is staged like PX4's (MulticopterLandDetector): *ground contact*
+(descent commanded, yet no vertical and little horizontal motion), *maybe landed* (that, and the
+controller asks for well under hover thrust, since the ground carries the weight, and the
+vehicle does not rotate), and *landed* (maybe landed for longer); each stage's condition must
+hold for a third of ``land_trigger_time_s``, timed from the stamps. It never looks at the
+estimated height: in the air, thrust that low makes the vehicle fall, and a fall breaks the
+stillness each stage asks for within milliseconds.
+
 One :class:`FlightManager` runs N vehicles, each with its own state in a :data:`MEMORY` record,
 so the headless batch, the campaign and ``smc_node`` (N = 1) run the same code. Operator
 commands are applied in Python (they are rare); the per-step failsafes, references and the
@@ -59,8 +69,9 @@ ALLOWED = {
 GEOFENCE, POSE_LOST, POSE_STALE, LANDED = 1, 2, 3, 4
 REASONS = {GEOFENCE: ('geofence', LAND), POSE_LOST: ('pose lost', LAND),
            POSE_STALE: ('pose stale', HOLD), LANDED: ('landed', DISARMED)}
-#: A landing descends to this height, below the ground, so that touchdown is certain, m.
-LAND_FLOOR_M = -0.2
+#: The land detector's stages, by their code in :data:`MEMORY` ``land_stage``.
+LAND_STAGES = ('in air', 'ground contact', 'maybe landed', 'landed')
+IN_AIR, GROUND_CONTACT, MAYBE_LANDED, LANDED_STAGE = range(len(LAND_STAGES))
 
 
 @dataclass(frozen=True)
@@ -69,9 +80,22 @@ class FlightConfig:
 
     takeoff_altitude_m: float = spec(1.0, low=0.1, high=100.0, unit='m')
     takeoff_duration_s: float = spec(3.0, low=0.5, high=60.0, unit='s')
+    #: A landing descends this fast down to ``land_crawl_altitude_m``.
     land_speed_m_s: float = spec(0.5, low=0.05, high=3.0, unit='m/s')
-    #: Below this height, slow, a landing is complete and the motors stop.
-    landed_altitude_m: float = spec(0.05, low=0.0, high=1.0, unit='m')
+    #: ... and from there on (or from where it starts, if lower) this fast, to touch down softly.
+    land_crawl_speed_m_s: float = spec(0.2, low=0.05, high=1.0, unit='m/s')
+    land_crawl_altitude_m: float = spec(0.6, low=0.0, high=100.0, unit='m')
+    #: Land detector: slower than this vertically is no vertical motion (ground contact).
+    land_detect_vz_m_s: float = spec(0.1, low=0.01, high=1.0, unit='m/s')
+    #: ... slower than this horizontally is no horizontal motion (ground contact).
+    land_detect_vxy_m_s: float = spec(0.5, low=0.01, high=5.0, unit='m/s')
+    #: ... Euler rates below this are not rotating (maybe landed).
+    land_detect_rotation_rad_s: float = spec(0.35, low=0.01, high=10.0, unit='rad/s')
+    #: ... collective thrust commanded below this fraction of the nominal hover thrust is the
+    #: ground carrying the weight (maybe landed).
+    land_low_thrust: float = spec(0.3, low=0.01, high=0.9)
+    #: ... the time the three stages take when their conditions hold throughout (a third each).
+    land_trigger_time_s: float = spec(1.0, low=0.03, high=10.0, unit='s')
     #: A pose older than this: hold on the estimate.
     pose_timeout_s: float = spec(0.1, low=0.001, high=10.0, unit='s')
     #: A pose older than this: land.
@@ -80,6 +104,15 @@ class FlightConfig:
                                              length=3, unit='m')
     geofence_max_m: tuple[float, ...] = spec((50.0, 50.0, 50.0), low=-1e4, high=1e4,
                                              length=3, unit='m')
+
+    def __post_init__(self) -> None:
+        if self.land_crawl_speed_m_s > self.land_speed_m_s:
+            raise ValueError(f'land_crawl_speed_m_s: must be at most land_speed_m_s '
+                             f'{self.land_speed_m_s:g}, got {self.land_crawl_speed_m_s:g}')
+        if self.land_detect_vz_m_s > 0.5 * self.land_crawl_speed_m_s:
+            raise ValueError(f'land_detect_vz_m_s: must be at most half land_crawl_speed_m_s '
+                             f'{self.land_crawl_speed_m_s:g} (a crawling descent is motion), '
+                             f'got {self.land_detect_vz_m_s:g}')
 
 
 @dataclass(frozen=True)
@@ -109,8 +142,10 @@ class FlightPlan:
 #: The failsafe and reference settings the kernel reads.
 PARAMS = np.dtype([
     ('takeoff_altitude', F8), ('takeoff_duration', F8), ('land_speed', F8),
-    ('landed_altitude', F8), ('pose_timeout', F8), ('land_timeout', F8),
-    ('geofence_min', F8, 3), ('geofence_max', F8, 3),
+    ('crawl_speed', F8), ('crawl_altitude', F8), ('detect_vz', F8), ('detect_vxy', F8),
+    ('detect_rotation', F8), ('low_thrust', F8),  # N: the fraction times the hover thrust
+    ('stage_time', F8),  # each land detector stage, s
+    ('pose_timeout', F8), ('land_timeout', F8), ('geofence_min', F8, 3), ('geofence_max', F8, 3),
 ])
 
 #: One vehicle's flight state.
@@ -120,14 +155,24 @@ MEMORY = np.dtype([
     ('anchor', F8, 3),  # where it was then (hold, takeoff and landing start there), m
     ('yaw', F8),  # its yaw then, rad
     ('epoch', np.int64),  # in the mission: which of FlightManager.epochs it started at
+    ('thrust', F8),  # the collective thrust the controller last commanded, N
+    ('land_stage', np.int64),  # the land detector's, a code of LAND_STAGES
+    ('contact_since', F8),  # since when the ground contact condition holds (inf: it does not)
+    ('low_since', F8),  # since when the maybe-landed condition holds (inf: it does not)
 ])
 
 
-def pack_params(cfg: FlightConfig) -> np.ndarray:
-    """The (1,) :data:`PARAMS` record of a configuration."""
+def pack_params(cfg: FlightConfig, hover_thrust_n: float) -> np.ndarray:
+    """The (1,) :data:`PARAMS` record of a configuration, for a vehicle whose nominal hover
+    thrust (its weight) is ``hover_thrust_n``."""
     p = np.zeros(1, PARAMS)
     p['takeoff_altitude'], p['takeoff_duration'] = cfg.takeoff_altitude_m, cfg.takeoff_duration_s
-    p['land_speed'], p['landed_altitude'] = cfg.land_speed_m_s, cfg.landed_altitude_m
+    p['land_speed'], p['crawl_speed'] = cfg.land_speed_m_s, cfg.land_crawl_speed_m_s
+    p['crawl_altitude'] = cfg.land_crawl_altitude_m
+    p['detect_vz'], p['detect_vxy'] = cfg.land_detect_vz_m_s, cfg.land_detect_vxy_m_s
+    p['detect_rotation'] = cfg.land_detect_rotation_rad_s
+    p['low_thrust'] = cfg.land_low_thrust * hover_thrust_n
+    p['stage_time'] = cfg.land_trigger_time_s / 3.0
     p['pose_timeout'], p['land_timeout'] = cfg.pose_timeout_s, cfg.land_timeout_s
     p['geofence_min'], p['geofence_max'] = cfg.geofence_min_m, cfg.geofence_max_m
     return p
@@ -146,16 +191,42 @@ class Transition(NamedTuple):
 # --- the per-step kernel --------------------------------------------------------------------------
 
 @njit(cache=True)
-def landed(p, pos, vel) -> bool:
-    """The land detector: a landing is complete below ``landed_altitude`` and slower than
-    ``land_speed`` vertically. The one place that decides touchdown, so a better detector
-    replaces this function alone."""
-    return pos[2] < p.landed_altitude and abs(vel[2]) < p.land_speed
+def _held(since: float, holds: bool, t: float) -> float:
+    """Since when a condition holds continuously, given whether it holds at t (inf: not)."""
+    if not holds:
+        return math.inf
+    return min(since, t)
+
+
+@njit(cache=True)
+def land_detector(p, m, t: float, vel, rates) -> int:
+    """The land detector's stage at t (a code of :data:`LAND_STAGES`), from the estimated
+    velocity, the Euler rates and the thrust last commanded, each stage's condition held for
+    ``stage_time`` after the stage before it was reached. It runs while landing (descent
+    commanded): the one place that decides touchdown, and it never reads the height."""
+    still = (abs(vel[2]) < p.detect_vz
+             and math.sqrt(vel[0] * vel[0] + vel[1] * vel[1]) < p.detect_vxy)
+    rotating = False
+    for a in range(3):
+        rotating |= not abs(rates[a]) < p.detect_rotation
+    m.contact_since = _held(m.contact_since, still, t)
+    m.low_since = _held(m.low_since, still and not rotating and m.thrust < p.low_thrust, t)
+    contact = m.contact_since + p.stage_time  # when ground contact was (or will be) reached
+    if not t >= contact:
+        m.land_stage = IN_AIR
+    elif not t >= max(m.low_since, contact) + p.stage_time:
+        m.land_stage = GROUND_CONTACT
+    elif not t >= max(m.low_since, contact) + 2.0 * p.stage_time:
+        m.land_stage = MAYBE_LANDED
+    else:
+        m.land_stage = LANDED_STAGE
+    return m.land_stage
 
 
 @njit(cache=True)
 def _go(m, state: int, t: float, pos, yaw: float) -> None:
     m.state, m.since, m.yaw = state, t, yaw
+    m.land_stage, m.contact_since, m.low_since = IN_AIR, math.inf, math.inf
     for a in range(3):
         m.anchor[a] = pos[a]
 
@@ -203,11 +274,17 @@ def _takeoff(p, m, elapsed: float, ref) -> None:
 
 @njit(cache=True)
 def _landing(p, m, elapsed: float, ref) -> None:
-    """Descend at the landing speed to just below the ground, so touchdown is certain."""
+    """Descend from the anchor at the landing speed to the crawl altitude, then at the crawl
+    speed, on below the ground with no floor (as PX4 keeps its land speed set): the ground
+    stops the vehicle wherever the estimate puts it, the controller then falls behind its
+    reference and lowers the thrust, and the land detector ends the landing."""
     _hold(ref, m.anchor, m.yaw)
-    z = max(m.anchor[2] - p.land_speed * elapsed, LAND_FLOOR_M)
-    ref.position[2] = z
-    ref.velocity[2] = -p.land_speed if z > LAND_FLOOR_M else 0.0
+    fast = max(m.anchor[2] - p.crawl_altitude, 0.0) / p.land_speed  # s at the landing speed
+    if elapsed < fast:
+        ref.position[2], ref.velocity[2] = m.anchor[2] - p.land_speed * elapsed, -p.land_speed
+    else:
+        ref.position[2] = min(m.anchor[2], p.crawl_altitude) - p.crawl_speed * (elapsed - fast)
+        ref.velocity[2] = -p.crawl_speed
 
 
 @njit(cache=True)
@@ -236,11 +313,12 @@ def track(p, m, table, rows, t: float, pos, yaw: float, ref) -> bool:
 
 
 @njit(cache=True)
-def vehicle_step(p, m, table, rows, t: float, pos, vel, euler, pose_age: float, ref,
+def vehicle_step(p, m, table, rows, t: float, pos, vel, euler, rates, pose_age: float, ref,
                  log) -> bool:
     """One vehicle's failsafes, land detector and reference at t (``ref``); whether its motors
     run. Each change is logged as (reason, state before) in ``log`` (2, 2), 0 if none. With no
-    state yet (no pose) its motors stay off and its flight state unchanged."""
+    state yet (no pose) its motors stay off and its flight state unchanged. The caller stores
+    the thrust it then commands in ``m.thrust`` (:func:`commanded`)."""
     log[0, 0] = log[1, 0] = 0
     if not math.isfinite(pose_age):
         _hold(ref, pos, euler[2])
@@ -248,10 +326,17 @@ def vehicle_step(p, m, table, rows, t: float, pos, vel, euler, pose_age: float, 
     log[0, 1] = m.state
     log[0, 0] = failsafe(p, m, t, pos, euler[2], pose_age)
     log[1, 1] = m.state
-    if m.state == LAND and landed(p, pos, vel):
+    if m.state == LAND and land_detector(p, m, t, vel, rates) == LANDED_STAGE:
         _go(m, DISARMED, t, pos, m.yaw)
         log[1, 0] = LANDED
     return track(p, m, table, rows, t, pos, euler[2], ref)
+
+
+@njit(cache=True)
+def commanded(m, thrust: float, active: bool) -> None:
+    """The collective thrust commanded after :func:`vehicle_step` (none with the motors off),
+    N, which the land detector reads at the next step."""
+    m.thrust = thrust if active else 0.0
 
 
 @njit(cache=True)
@@ -260,13 +345,13 @@ def changes(log) -> int:
     return (log[0, 0] != 0) + (log[1, 0] != 0)
 
 
-def _step_batch(p, memory, table, rows, t: float, pos, vel, euler, pose_age, ref, active,
-                log) -> int:
+def _step_batch(p, memory, table, rows, t: float, pos, vel, euler, rates, pose_age, ref,
+                active, log) -> int:
     """:func:`vehicle_step` for every vehicle; how many changes they logged."""
     count = 0
     for i in prange(pos.shape[0]):
         active[i] = vehicle_step(p[0], memory[i], table, rows, t, pos[i], vel[i], euler[i],
-                                 pose_age[i], ref[i], log[i])
+                                 rates[i], pose_age[i], ref[i], log[i])
         count += changes(log[i])
     return count
 
@@ -329,9 +414,9 @@ class Mission:
 
 #: A controller's step fused into the flight manager's kernel, as
 #: (kernel, its trailing arguments): one compiled call per step for the SMC and the PID.
-#: The kernel takes the arguments of :func:`_step_batch` with the Euler rates after the Euler
-#: angles, runs :func:`vehicle_step` and then the law for every vehicle, and returns how many
-#: changes of flight state were logged.
+#: The kernel takes the arguments of :func:`_step_batch`, runs :func:`vehicle_step`, then the
+#: law and :func:`commanded` for every vehicle, and returns how many changes of flight state
+#: were logged.
 Fused = tuple
 
 
@@ -340,13 +425,16 @@ Fused = tuple
 class FlightManager:
     """The state machine of N vehicles, with the reference it produces in each state."""
 
-    def __init__(self, config: FlightConfig, mission: Mission, n: int = 1,
+    def __init__(self, config: FlightConfig, mission: Mission, hover_thrust_n: float, n: int = 1,
                  initial: FlightState = FlightState.DISARMED) -> None:
+        #: The nominal vehicle's weight, N: the land detector's low thrust is a fraction of it.
+        self.hover_thrust_n = hover_thrust_n
         self.config = config
         self.mission = mission
         self.n = n
         self.memory = np.zeros(n, MEMORY)
         self.memory['state'] = STATES.index(initial)
+        self.memory['contact_since'] = self.memory['low_since'] = np.inf
         #: When vehicles started the mission, s: its time is t minus one of these.
         self.epochs = [0.0]
         #: Every change of state, in order.
@@ -364,7 +452,7 @@ class FlightManager:
 
     @config.setter
     def config(self, cfg: FlightConfig) -> None:
-        self._config, self._params = cfg, pack_params(cfg)
+        self._config, self._params = cfg, pack_params(cfg, self.hover_thrust_n)
 
     @property
     def states(self) -> np.ndarray:
@@ -388,6 +476,8 @@ class FlightManager:
         m = self.memory
         m['state'][accepted], m['since'][accepted] = STATES.index(target), t
         m['anchor'][accepted], m['yaw'][accepted] = position[accepted], yaw[accepted]
+        m['land_stage'][accepted] = LAND_STAGES.index('in air')
+        m['contact_since'][accepted] = m['low_since'][accepted] = np.inf
         if target == FlightState.MISSION and accepted.any():
             if t not in self.epochs:
                 self.epochs.append(t)
@@ -404,18 +494,18 @@ class FlightManager:
         records ``ref``; (N,) whether its motors run (this manager's array, valid until its
         next step). With ``law``, a controller's step runs in the same kernel."""
         table, rows = self.mission.rows(t, self.epochs)
-        if law is None:
-            count = self._step(self._params, self.memory, table, rows, t, state.position,
-                               state.velocity, state.euler, pose_age, ref, self._active,
-                               self._log)
-        else:
-            kernel, law_args = law
-            count = kernel(self._params, self.memory, table, rows, t, state.position,
-                           state.velocity, state.euler, state.euler_rate, pose_age, ref,
-                           self._active, self._log, *law_args)
+        kernel, law_args = law if law is not None else (self._step, ())
+        count = kernel(self._params, self.memory, table, rows, t, state.position,
+                       state.velocity, state.euler, state.euler_rate, pose_age, ref,
+                       self._active, self._log, *law_args)
         if count:
             self._record(t)
         return self._active
+
+    def commanded(self, thrust: np.ndarray) -> None:
+        """The (N,) collective thrusts a controller outside the kernel commanded after
+        :meth:`step` (the fused laws store theirs), N: the land detector reads them."""
+        self.memory['thrust'] = np.where(self._active, thrust, 0.0)
 
     def reference(self, t: float, state: VehicleState, ref: np.ndarray) -> None:
         """The reference each vehicle tracks at t into ``ref``, its flight state unchanged

@@ -93,7 +93,9 @@ class Onboard:
         self.n = n
         self.controller = self.law.controller
         self.controller.reset(n)
-        self.flight = FlightManager(flight, mission or Mission(self.law.trajectory), n,
+        nominal = self.law.nominal
+        self.flight = FlightManager(flight, mission or Mission(self.law.trajectory),
+                                    nominal.mass_kg * nominal.gravity_m_s2, n,
                                     FlightState(plan.initial_state))
         #: Whether the controller's step runs in the flight manager's kernel.
         self._fused = hasattr(self.controller, 'fused')
@@ -189,4 +191,5 @@ class Onboard:
         else:
             active = self.flight.step(t, state, self.pose_age(t), self._ref)
             cmd = self.controller.update(t, state, self._ref, active)
+            self.flight.commanded(cmd['thrust'])
         return Step(t, state, self._ref, cmd, active, self._states)

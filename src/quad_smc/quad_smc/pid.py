@@ -41,7 +41,7 @@ from quad_core.jit import control_dt, finite_state, motors_off, serial_and_paral
 from quad_core.mixer import allocation, limiter, rotor_params, write_rotors
 from quad_core.rotation import body_rates_from_euler, quat_from_euler
 from quad_smc.controller import KernelController
-from quad_smc.flight import changes, vehicle_step
+from quad_smc.flight import changes, commanded, vehicle_step
 
 _GAIN = {'low': 0.0, 'high': 1e4, 'length': 3}
 
@@ -293,10 +293,11 @@ def _fly_batch(fp, fmem, table, rows, t: float, pos, vel, euler, rates, pose_age
     count = 0
     for i in prange(pos.shape[0]):
         active[i] = vehicle_step(fp[0], fmem[i], table, rows, t, pos[i], vel[i], euler[i],
-                                 pose_age[i], ref[i], log[i])
+                                 rates[i], pose_age[i], ref[i], log[i])
         count += changes(log[i])
         control_step(p[0], rotors[0], t, pos[i], vel[i], euler[i], rates[i], ref[i], mem[i],
                      out[i], active[i])
+        commanded(fmem[i], out[i].thrust, active[i])
     return count
 
 

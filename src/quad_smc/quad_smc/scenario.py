@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from quad_core.config import spec
 from quad_core.scenario import ScenarioBase
 from quad_smc.estimator import EstimatorConfig
-from quad_smc.flight import FlightPlan
+from quad_smc.flight import FlightConfig, FlightPlan
 from quad_smc.gains import Uncertainty
 from quad_smc.trajectory import TrajectoryConfig
 
@@ -28,3 +28,5 @@ class SmcScenario(ScenarioBase):
     max_control_step_s: float = spec(0.05, low=1e-4, high=1.0, unit='s')
     #: The flight state at start and the operator's commands (simulation).
     flight_plan: FlightPlan = spec(FlightPlan())
+    #: Takeoff, landing, land detector and failsafe settings (``smc_node``'s ``flight.*``).
+    flight: FlightConfig = spec(FlightConfig())

@@ -31,7 +31,7 @@ from quad_core.jit import control_dt, finite_state, motors_off, serial_and_paral
 from quad_core.mixer import allocation, limiter, write_rotors
 from quad_core.rotation import body_rates_from_euler, wrap_angle
 from quad_smc import differentiator
-from quad_smc.flight import changes, vehicle_step
+from quad_smc.flight import changes, commanded, vehicle_step
 from quad_smc.reaching import SUPER_TWISTING, sign, switching_term
 
 F8 = np.float64
@@ -264,10 +264,11 @@ def _fly_batch(fp, fmem, table, rows, t: float, pos, vel, euler, rates, pose_age
     count = 0
     for i in prange(pos.shape[0]):
         active[i] = vehicle_step(fp[0], fmem[i], table, rows, t, pos[i], vel[i], euler[i],
-                                 pose_age[i], ref[i], log[i])
+                                 rates[i], pose_age[i], ref[i], log[i])
         count += changes(log[i])
         control_step(p[0], rotors[0], t, pos[i], vel[i], euler[i], rates[i], ref[i], mem[i],
                      out[i], dt0, phi0, active[i])
+        commanded(fmem[i], out[i].thrust, active[i])
     return count
 
 

@@ -10,7 +10,7 @@ a timer at the control rate on the node's clock.
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped, QuaternionStamped, WrenchStamped
@@ -42,9 +42,7 @@ class SmcParams:
 
     #: Safe to change in flight: telemetry, and the limits the failsafes and the takeoff and
     #: landing use from their next step on.
-    RUNTIME = ('telemetry_every', *(f'flight.{f}' for f in (
-        'takeoff_altitude_m', 'takeoff_duration_s', 'land_speed_m_s', 'landed_altitude_m',
-        'pose_timeout_s', 'land_timeout_s', 'geofence_min_m', 'geofence_max_m')))
+    RUNTIME = ('telemetry_every', *(f'flight.{f.name}' for f in fields(FlightConfig)))
     scenario: str = spec()
     #: 'estimator' (pose + IMU) or 'ground_truth' (simulation only: /quad_sim/ground_truth).
     state_source: str = spec('estimator', choices=('estimator', 'ground_truth'))

@@ -11,6 +11,7 @@ import pytest
 from quad_core.config import ConfigError, parse
 from quad_core.types import REFERENCE, VehicleState
 from quad_smc.flight import (
+    LAND_STAGES,
     STATES,
     FlightConfig,
     FlightManager,
@@ -25,6 +26,8 @@ from quad_smc.trajectory import HelixConfig, build_trajectory
 CONFIG = Path(__file__).resolve().parents[3] / 'config'
 CFG = FlightConfig()
 HELIX = build_trajectory(HelixConfig())
+#: The nominal hover thrust of these vehicles, N.
+HOVER_N = 10.0
 
 
 def states(*rows) -> VehicleState:
@@ -47,7 +50,7 @@ def names(fm: FlightManager) -> list[str]:
 
 
 def test_commands_move_between_states_and_say_why_not():
-    fm = FlightManager(CFG, Mission(HELIX))
+    fm = FlightManager(CFG, Mission(HELIX), HOVER_N)
     here, yaw = np.zeros((1, 3)), np.zeros(1)
     assert fm.command('takeoff', 0.0, here, yaw)[1] == 'takeoff is not allowed in state disarmed'
     assert fm.command('fly', 0.0, here, yaw)[1] == "unknown command 'fly'"
@@ -61,7 +64,7 @@ def test_commands_move_between_states_and_say_why_not():
 
 
 def test_each_vehicle_of_a_batch_has_its_own_failsafe():
-    fm = FlightManager(CFG, Mission(HELIX), n=4, initial=FlightState.MISSION)
+    fm = FlightManager(CFG, Mission(HELIX), HOVER_N, n=4, initial=FlightState.MISSION)
     s = states(((1.0, 0, 1), (0, 0, 0), 0.0), ((1.0, 0, 1), (0, 0, 0), 0.0),
                ((60.0, 0, 1), (0, 0, 0), 0.0), ((1.0, 0, 1), (0, 0, 0), 0.5))
     active, ref = step(fm, 1.0, s, [0.01, 0.2, 0.01, 3.0])
@@ -75,25 +78,121 @@ def test_each_vehicle_of_a_batch_has_its_own_failsafe():
     assert ref['yaw'][3] == 0.5
 
 
-def test_a_landing_descends_and_the_land_detector_stops_the_motors():
-    fm = FlightManager(CFG, Mission(HELIX), initial=FlightState.ARMED)
+def test_a_landing_descends_fast_then_crawls_on_below_the_ground_until_landed():
+    fm = FlightManager(CFG, Mission(HELIX), HOVER_N, initial=FlightState.ARMED)
     s = states(((0.0, 0.0, 1.0), (0, 0, 0), 0.2))
     fm.command('takeoff', 0.0, s.position, s.euler[:, 2])
     fm.command('land', 0.0, s.position, s.euler[:, 2])
-    active, ref = step(fm, 1.0, s, 0.0)
-    assert active[0] and ref['position'][0, 2] == pytest.approx(1.0 - CFG.land_speed_m_s)
-    assert ref['velocity'][0, 2] == -CFG.land_speed_m_s
-    _, ref = step(fm, 10.0, s, 0.0)
-    assert ref['position'][0, 2] == -0.2 and ref['velocity'][0, 2] == 0.0  # below the ground
-    down = states(((0.0, 0.0, 0.01), (0, 0, -0.1), 0.2))
-    active, ref = step(fm, 10.5, down, 0.0)
-    assert not active[0] and fm.state == FlightState.DISARMED
+    fast = (1.0 - CFG.land_crawl_altitude_m) / CFG.land_speed_m_s
+    moving = states(((0.0, 0.0, 1.0), (0, 0, -0.2), 0.2))  # never still: never landed
+    for t, z, vz in ((0.5 * fast, 1.0 - 0.5 * fast * CFG.land_speed_m_s, CFG.land_speed_m_s),
+                     (fast + 1.0, CFG.land_crawl_altitude_m - CFG.land_crawl_speed_m_s,
+                      CFG.land_crawl_speed_m_s),
+                     (fast + 10.0, CFG.land_crawl_altitude_m - 10 * CFG.land_crawl_speed_m_s,
+                      CFG.land_crawl_speed_m_s)):
+        active, ref = step(fm, t, moving, 0.0)
+        assert active[0] and fm.state == FlightState.LAND
+        assert ref['position'][0, 2] == pytest.approx(z)
+        assert ref['velocity'][0, 2] == pytest.approx(-vz)
+    # Already below the crawl altitude: it crawls from where it is.
+    fm.command('hold', 20.0, s.position * 0.5, s.euler[:, 2])
+    fm.command('land', 20.0, s.position * 0.5, s.euler[:, 2])
+    _, ref = step(fm, 21.0, moving, 0.0)
+    assert ref['position'][0, 2] == pytest.approx(0.5 - CFG.land_crawl_speed_m_s)
+
+
+def landing(thrust_n: float, *, stamps, vel=(0.0, 0.0, 0.0), rates=(0.0, 0.0, 0.0), z=0.0
+            ) -> tuple[FlightManager, list[tuple[float, str]]]:
+    """A vehicle landing from t = 0, stepped at ``stamps`` with its estimate at height z with
+    velocity ``vel`` and Euler rates ``rates``, the controller commanding ``thrust_n`` each
+    step; the land detector's stage after each step."""
+    fm = FlightManager(CFG, Mission(HELIX), HOVER_N, initial=FlightState.ARMED)
+    here = np.array([[0.0, 0.0, z]])
+    fm.command('takeoff', 0.0, here, np.zeros(1))
+    fm.command('land', 0.0, here, np.zeros(1))
+    s = VehicleState(here, np.array([vel], dtype=float), np.zeros((1, 3)),
+                     np.array([rates], dtype=float))
+    seen = []
+    for t in stamps:
+        ref = np.empty(1, REFERENCE)
+        active = fm.step(t, s, np.zeros(1), ref)
+        fm.commanded(np.array([thrust_n]))
+        seen.append((t, LAND_STAGES[fm.memory['land_stage'][0]]
+                     if active[0] else 'disarmed'))
+    return fm, seen
+
+
+def first(seen: list[tuple[float, str]], stage: str) -> float:
+    return next(t for t, s in seen if s == stage)
+
+
+def test_the_land_detector_goes_through_its_stages_each_held_for_its_time_from_the_stamps():
+    """Still on the ground with the thrust at a fifth of hover: ground contact after a third of
+    the trigger time, maybe landed after two, landed (motors off) after all of it, at the
+    stamps, whether the steps are even or jittery (2 to 17 ms)."""
+    third = CFG.land_trigger_time_s / 3
+    even = np.arange(1, 400) * 0.005
+    jittery = np.cumsum(np.resize([0.002, 0.017, 0.009, 0.013], 200))
+    for stamps in (even, jittery):
+        fm, seen = landing(0.2 * HOVER_N, stamps=stamps)
+        stages = [s for _, s in seen]
+        assert stages[0] == 'in air'
+        order = [s for i, s in enumerate(stages) if i == 0 or s != stages[i - 1]]
+        assert order == ['in air', 'ground contact', 'maybe landed', 'disarmed']
+        step_s = np.diff(stamps).max()
+        t0 = stamps[0]  # the conditions hold from the first step on
+        for stage, k in (('ground contact', 1), ('maybe landed', 2), ('disarmed', 3)):
+            assert t0 + k * third <= first(seen, stage) <= t0 + k * third + step_s
+        assert fm.state == FlightState.DISARMED and fm.events[-1].reason == 'landed'
+
+
+def test_the_land_detector_never_disarms_in_the_air_whatever_the_estimated_height():
+    """The estimate says the vehicle is on (or under) the ground, still or nearly, but the
+    controller asks for hover thrust: it flies, so it is not landed; nor while it descends at
+    the crawl speed with little thrust."""
+    stamps = np.arange(1, 2001) * 0.005  # 10 s
+    for z, vel, thrust in ((0.0, (0, 0, 0), HOVER_N), (0.01, (0, 0, -0.05), 0.9 * HOVER_N),
+                           (-0.5, (0, 0, 0), 0.6 * HOVER_N), (0.0, (0, 0, -0.2), 0.1 * HOVER_N)):
+        fm, seen = landing(thrust, stamps=stamps, vel=vel, z=z)
+        assert fm.state == FlightState.LAND, (z, vel, thrust)
+        assert {s for _, s in seen} <= {'in air', 'ground contact'}
+
+
+def test_motion_resets_the_land_detector_and_each_stage_needs_its_own_conditions():
+    stamps = np.arange(1, 801) * 0.005  # 4 s
+    # Moving sideways, or rotating, or with a NaN thrust: at most ground contact.
+    for kwargs in ({'vel': (0.6, 0.0, 0.0)}, {'rates': (0.0, 0.5, 0.0)}):
+        fm, seen = landing(0.1 * HOVER_N, stamps=stamps, **kwargs)
+        assert fm.state == FlightState.LAND
+        assert {s for _, s in seen} <= {'in air', 'ground contact'}, kwargs
+    fm, seen = landing(np.nan, stamps=stamps)
+    assert fm.state == FlightState.LAND and seen[-1][1] == 'ground contact'
+    # A bounce (one step at 0.3 m/s) just before the trigger time starts it all over.
+    fm = FlightManager(CFG, Mission(HELIX), HOVER_N, initial=FlightState.ARMED)
+    here = np.zeros((1, 3))
+    fm.command('takeoff', 0.0, here, np.zeros(1))
+    fm.command('land', 0.0, here, np.zeros(1))
+    bounce = 0.9 * CFG.land_trigger_time_s
+    for t in stamps:
+        vz = -0.3 if abs(t - bounce) < 1e-9 else 0.0
+        s = VehicleState(here, np.array([[0.0, 0.0, vz]]), np.zeros((1, 3)), np.zeros((1, 3)))
+        fm.step(t, s, np.zeros(1), np.empty(1, REFERENCE))
+        fm.commanded(np.array([0.1 * HOVER_N]))
     assert fm.events[-1].reason == 'landed'
-    np.testing.assert_allclose(ref['position'][0], down.position[0])  # motors off: where it is
+    assert fm.events[-1].t == pytest.approx(bounce + 0.005 + CFG.land_trigger_time_s)
+
+
+def test_landing_settings_are_checked_against_each_other():
+    with pytest.raises(ConfigError, match='land_crawl_speed_m_s: must be at most land_speed'):
+        parse(FlightConfig, {'land_speed_m_s': 0.3, 'land_crawl_speed_m_s': 0.4}, 'x.yaml')
+    with pytest.raises(ConfigError, match='land_detect_vz_m_s: must be at most half'):
+        parse(FlightConfig, {'land_detect_vz_m_s': 0.15}, 'x.yaml')
+    with pytest.raises(ConfigError, match=r'land_low_thrust: must be in \[0.01, 0.9\]'):
+        parse(FlightConfig, {'land_low_thrust': 1.5}, 'x.yaml')
 
 
 def test_takeoff_is_the_minimum_jerk_climb_to_the_takeoff_altitude():
-    fm = FlightManager(CFG, Mission(HELIX), initial=FlightState.ARMED)
+    fm = FlightManager(CFG, Mission(HELIX), HOVER_N, initial=FlightState.ARMED)
     fm.command('takeoff', 2.0, np.array([[0.5, 0.0, 0.1]]), np.array([0.3]))
     s = states(((0.5, 0.0, 0.1), (0, 0, 0), 0.3))
     heights = [step(fm, 2.0 + f * CFG.takeoff_duration_s, s, 0.0)[1]['position'][0, 2]
@@ -103,7 +202,7 @@ def test_takeoff_is_the_minimum_jerk_climb_to_the_takeoff_altitude():
 
 
 def test_no_state_yet_keeps_the_motors_off_and_the_flight_state():
-    fm = FlightManager(CFG, Mission(HELIX), initial=FlightState.MISSION)
+    fm = FlightManager(CFG, Mission(HELIX), HOVER_N, initial=FlightState.MISSION)
     active, _ = step(fm, 0.5, states(((0, 0, 0), (0, 0, 0), 0.0)), np.inf)
     assert not active[0] and fm.state == FlightState.MISSION and not fm.events
 

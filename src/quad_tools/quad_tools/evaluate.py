@@ -401,7 +401,8 @@ def build_eval_report(rec: Recording, name: str, duration: float, settle: float,
         return result
     return {'scenario': name, 'controller': 'unknown', 'plant': 'recorded',
             'duration_s': duration, 'settle_s': settle, **summary, 'gain_check': None,
-            'disturbances': [], 'sensing': rec.sensing}
+            'disturbances': [], 'sensing': rec.sensing,
+            'touchdown_speed_m_s': report.touchdown(rec)}
 
 
 def evaluate_bag(bag: str | Path, scenario: str | None = None, settle_s: float | None = None,

@@ -14,7 +14,7 @@ import numpy as np
 
 from quad_core.config import ConfigError
 from quad_sim.disturbance import Impulse
-from quad_tools.metrics import BatchMetrics
+from quad_tools.metrics import BatchMetrics, touchdown_speed_m_s
 from quad_tools.runner import Recording, Setup
 
 #: An impulse is recovered once the 3D error is back within this and stays there, m.
@@ -63,6 +63,11 @@ def monte_carlo_summary(metrics: BatchMetrics, seed: int) -> dict[str, Any]:
                             'median': _finite(np.median(err))}}
 
 
+def touchdown(rec: Recording) -> float | None:
+    """The true vertical speed at the recording's first ground contact, m/s (None: none)."""
+    return touchdown_speed_m_s(rec.position[:, 2], rec.velocity[:, 2])
+
+
 def build_report(setup: Setup, name: str, summary: dict[str, Any], rec: Recording,
                  monte_carlo: dict[str, Any] | None) -> dict[str, Any]:
     """Every key of report.json."""
@@ -71,7 +76,8 @@ def build_report(setup: Setup, name: str, summary: dict[str, Any], rec: Recordin
               'duration_s': sc.duration_s, 'settle_s': sc.settle_s, **summary,
               # Only the SMC has an eq. (13) gain condition; null for the baselines.
               'gain_check': getattr(setup.controller, 'gain_check', None),
-              'disturbances': disturbance_response(setup, rec), 'sensing': rec.sensing}
+              'disturbances': disturbance_response(setup, rec), 'sensing': rec.sensing,
+              'touchdown_speed_m_s': touchdown(rec)}
     if (reference := setup.trajectory.describe()) is not None:  # a recorded path's fit
         report['trajectory'] = reference
     if sc.paper is not None:

@@ -6,6 +6,7 @@ so both start exactly the same graph.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,12 @@ class NodeSpec:
     package: str
     executable: str
     params: dict[str, Any]
+
+
+def _flight(scenario: Scenario) -> dict[str, Any]:
+    """The scenario's flight settings as ``smc_node``'s ``flight.*`` parameters."""
+    return {f'flight.{k}': list(v) if isinstance(v, tuple) else v
+            for k, v in dataclasses.asdict(scenario.flight).items()}
 
 
 def _start(scenario: Scenario) -> dict[str, Any]:
@@ -76,7 +83,7 @@ def nodes(scenario: Scenario, scenario_file: Path, bag: Path, lockstep: bool = T
                  {'scenario': path, 'trigger': 'sample', 'initial_state': 'scenario',
                   'telemetry_every': TELEMETRY_EVERY,
                   'state_source': 'ground_truth' if ideal else 'estimator',
-                  'initialize_from_truth': not ideal, **sim_time}),
+                  'initialize_from_truth': not ideal, **_flight(scenario), **sim_time}),
         NodeSpec('quad_sim', 'quad_sim', 'sim_node',
                  {'scenario': path, 'lockstep': lockstep,
                   'mocap_echo_topic': '' if ideal else POSE, **_start(scenario)}),
