@@ -64,9 +64,9 @@ def test_a_landing_touches_down_softly_and_disarms_on_the_ground(plant, case):
     assert rec.events[-1].after == 'disarmed' and rec.events[-1].reason == 'landed'
     landed_at = np.searchsorted(rec.t, rec.events[-1].t)
     # On the ground when the motors stop, and at rest on it from first contact to the end.
-    first_contact = np.flatnonzero((z <= 0.0) & (rec.t > landings[0].t))[0]
+    first_contact = np.flatnonzero((z <= 1e-6) & (rec.t > landings[0].t))[0]
     assert first_contact < landed_at
-    assert np.all(z[first_contact:] == 0.0)
+    assert np.all(z[first_contact:] <= 1e-6)
     disarmed = STATES.index(FlightState.DISARMED)
     assert np.all(rec.flight_state[landed_at + 1:] == disarmed)
     speed = report.build_report(setup, case, {}, rec, None)['touchdown_speed_m_s']

@@ -93,7 +93,7 @@ class FlightConfig:
     land_detect_rotation_rad_s: float = spec(0.35, low=0.01, high=10.0, unit='rad/s')
     #: ... collective thrust commanded below this fraction of the nominal hover thrust is the
     #: ground carrying the weight (maybe landed).
-    land_low_thrust: float = spec(0.3, low=0.01, high=0.9)
+    land_low_thrust: float = spec(0.5, low=0.01, high=0.9)
     #: ... the time the three stages take when their conditions hold throughout (a third each).
     land_trigger_time_s: float = spec(1.0, low=0.03, high=10.0, unit='s')
     #: A pose older than this: hold on the estimate.

@@ -86,17 +86,24 @@ def rmse_per_segment(error: np.ndarray, segment: np.ndarray, count: int) -> np.n
     return out
 
 
+#: A vehicle higher than this has left the ground (a spin-up's micro-hop has not), m.
+AIRBORNE_M = 0.01
+#: ... and this close to z = 0 is on it (it may lift off by nanometres in the steps after the
+#: plant's ground stopped it between two recorded ones), m.
+ON_GROUND_M = 1e-6
+
+
 def touchdown_speed_m_s(z: np.ndarray, vz: np.ndarray) -> float | None:
     """The true vertical speed at a flight's first ground contact, m/s, from the plant's truth:
     (T,) heights z (m) and vertical velocities vz (m/s) at the recorded steps. Contact is the
-    first sample at or below z = 0 after one above it (the plant's ground holds a vehicle at
-    exactly 0 and stops it there), and its speed is |vz| at the sample before, the last one in
-    the air, within one recorded step of the contact. None if the flight never comes down from
-    the air (it stays up, or starts and stays on the ground)."""
-    airborne = np.flatnonzero(z > 0.0)
+    first sample within :data:`ON_GROUND_M` of z = 0 once the vehicle has been above
+    :data:`AIRBORNE_M` (the plant's ground stops a vehicle at 0), and its speed is |vz| at
+    the sample before, the last one in the air, within one recorded step of the contact. None
+    if the flight never comes down from the air (it stays up, or never leaves the ground)."""
+    airborne = np.flatnonzero(z > AIRBORNE_M)
     if not len(airborne):
         return None
-    down = np.flatnonzero(z[airborne[0]:] <= 0.0)
+    down = np.flatnonzero(z[airborne[0]:] <= ON_GROUND_M)
     if not len(down):
         return None
     return float(abs(vz[airborne[0] + down[0] - 1]))
