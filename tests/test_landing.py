@@ -71,4 +71,5 @@ def test_a_landing_touches_down_softly_and_disarms_on_the_ground(plant, case):
     assert np.all(rec.flight_state[landed_at + 1:] == disarmed)
     speed = report.build_report(setup, case, {}, rec, None)['touchdown_speed_m_s']
     assert speed is not None and speed == pytest.approx(abs(vz[first_contact - 1]))
+    print(f'{plant}, {case}: touchdown {speed:.3f} m/s, landed {rec.events[-1].t:.3f} s')
     assert speed <= SOFT_M_S, f'{plant}, {case}: touched down at {speed:.3f} m/s'

@@ -11,7 +11,7 @@ airframe: pelican
 controller: pelican_robust
 plant: rigid_body
 ground_contact: true
-duration_s: 9.5
+duration_s: 12.0
 settle_s: 0.0
 plant_step_s: 0.001
 control_rate_hz: 500

@@ -171,9 +171,10 @@ def test_report_numbers_are_the_known_errors(full):
     assert r['yaw_max_error_rad'] == pytest.approx(YAW_OFFSET, abs=1e-12)
     assert r['diverged'] is False
     assert r['disturbances'] == [] and r['sensing'] == {'mode': 'recorded'}
+    assert r['touchdown_speed_m_s'] is None  # it never came down
     assert list(r) == ['scenario', 'controller', 'plant', 'duration_s', 'settle_s', 'rmse_m',
                        'max_error_m', 'yaw_max_error_rad', 'diverged', 'gain_check',
-                       'disturbances', 'sensing']
+                       'disturbances', 'sensing', 'touchdown_speed_m_s']
 
 
 def test_timeseries_has_one_row_per_reference_message(full):
