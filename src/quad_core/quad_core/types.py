@@ -56,6 +56,13 @@ COMMAND = np.dtype([
 ])
 
 
+#: The COMMAND stage outputs a flight controller can be handed (``smc_node``'s
+#: ``output.level``, which the bridge's MAVLink setpoints follow), lowest first: the limiter's
+#: voltages; the attitude stage's torques with the converter's thrust; the converter's attitude
+#: setpoint and thrust; the attitude stage's body-rate setpoint and the thrust.
+OUTPUT_LEVELS = ('voltages', 'thrust_torques', 'attitude_thrust', 'rates_thrust')
+
+
 def records(dtype: np.dtype, n: int) -> np.ndarray:
     """(n,) records of ``dtype`` with every field NaN."""
     out = np.empty(n, dtype)

@@ -10,8 +10,11 @@ it sends:
   MAVLink NED/FRD, at most ``forward_rate_hz`` on the pose stamps, stamped in µs in the link's
   own time base: its clock (``now_ns``, monotonic) less the pose's age, so the stamp says when
   the pose was captured on the clock the autopilot synchronized with;
-- the latest setpoint as ``SET_ATTITUDE_TARGET`` (#82) at ``setpoint_rate_hz`` (> 2 Hz, as
-  offboard requires), while the controller keeps sending them (:class:`OffboardStream`);
+- the latest setpoint (:class:`Setpoint`, at one of the controller's output levels) at
+  ``setpoint_rate_hz`` (> 2 Hz, as offboard requires), while the controller keeps sending them
+  (:class:`OffboardStream`): motor voltages and thrust with torques as
+  ``SET_ACTUATOR_CONTROL_TARGET`` (#139), attitude and thrust, or body rates and thrust, as
+  ``SET_ATTITUDE_TARGET`` (#82), all converted from ROS FLU/ENU to MAVLink FRD/NED;
 - answers to the autopilot's ``TIMESYNC`` requests on that same clock, which is how PX4 maps
   the pose stamps onto its own clock. A pose's capture stamp is never sent as it is: it may be
   on another clock (simulation time) or from another epoch (a replayed file); an age outside
@@ -39,6 +42,7 @@ import numpy as np
 from pymavlink import mavutil
 
 from quad_core.config import ConfigError, spec
+from quad_core.types import OUTPUT_LEVELS
 
 #: rpy(π, 0, π/2) and rpy(π, 0, 0), as MAVROS and px4_ros_com write them (formats.md, Frames).
 NED_ENU_Q = np.array([0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0])
@@ -46,7 +50,7 @@ AIRCRAFT_BASELINK_Q = np.array([0.0, 1.0, 0.0, 0.0])
 #: Connection strings that open a network link; anything else must be a serial device.
 NETWORK_PREFIXES = ('udpin:', 'udpout:', 'tcp:', 'tcpin:')
 SIGNING_KEY_BYTES = 32
-#: Main modes that accept SET_ATTITUDE_TARGET: PX4 OFFBOARD, ArduCopter GUIDED.
+#: Main modes that accept the setpoints: PX4 OFFBOARD, ArduCopter GUIDED.
 CUSTOM_MODES = {'px4_offboard': 6, 'ardupilot_guided': 4}
 #: A mode switch unanswered this long is sent again, at most MODE_TRIES times in all.
 ACK_TIMEOUT_S = 1.0
@@ -58,6 +62,15 @@ LINK_TIMEOUT_S = 3.0
 #: A pose older than this on the receiving clock was not captured on that clock (a replayed
 #: file's epoch): its age is unknown, and it is stamped when forwarded.
 MAX_POSE_AGE_S = 1.0
+#: SET_ATTITUDE_TARGET type_mask: attitude and thrust (the three BODY_*_RATE_IGNORE bits), or
+#: body rates and thrust (ATTITUDE_IGNORE).
+ATTITUDE_MASK, RATES_MASK = 0b0000_0111, 0b1000_0000
+#: SET_ACTUATOR_CONTROL_TARGET's group of the attitude controls: roll, pitch, yaw, throttle.
+ATTITUDE_GROUP = 0
+#: A body-rate setpoint beyond a MEMS gyro's full scale (2000 °/s) is no vehicle's.
+MAX_BODY_RATE = math.radians(2000.0)
+#: How far from 1 a setpoint quaternion's norm may be.
+UNIT_TOLERANCE = 1e-3
 
 
 # --- frames -------------------------------------------------------------------------------------
@@ -137,8 +150,11 @@ class MavlinkConfig:
     #: Standard deviations sent in the covariance; 0: unknown (NaN, the autopilot's default).
     position_std_m: float = spec(0.0, low=0.0, high=100.0, unit='m')
     attitude_std_rad: float = spec(0.0, low=0.0, high=10.0, unit='rad')
-    #: Forward the controller's setpoints as SET_ATTITUDE_TARGET.
+    #: Forward the controller's setpoints, at the level it announces (its output.level).
     setpoints: bool = spec(False)
+    #: The actuator group of the voltages level (SET_ACTUATOR_CONTROL_TARGET), which the
+    #: autopilot must pass through to the motors.
+    motor_group: int = spec(1, low=0, high=3)
     #: Offboard needs a stream above 2 Hz.
     setpoint_rate_hz: float = spec(50.0, low=2.0, low_open=True, high=500.0, unit='Hz')
     #: Stream this long before the mode switch is requested.
@@ -315,36 +331,87 @@ class OffboardStream:
 
 @dataclass(frozen=True)
 class Setpoint:
-    """An attitude setpoint: ENU/FLU quaternion (w, x, y, z), thrust in [0, 1] of the maximum,
-    and optionally FLU body rates (rad/s), which then replace the attitude (type_mask)."""
+    """One control step's setpoint at one of :data:`OUTPUT_LEVELS`, in ROS frames (REP-103:
+    world ENU, body FLU), normalized as the autopilot takes it; the link converts the frames.
 
-    quaternion: np.ndarray
-    thrust: float
+    - ``voltages``: ``motors``, per rotor V / V_max, in [0, 1];
+    - ``thrust_torques``: ``thrust`` and ``torque`` (about x, y, z), each over the airframe's
+      largest torque about that axis, in [−1, 1];
+    - ``attitude_thrust``: ``thrust`` and ``quaternion`` (w, x, y, z);
+    - ``rates_thrust``: ``thrust`` and ``body_rates`` (p, q, r), rad/s.
+
+    ``thrust`` is F / F_max in [0, 1]; out-of-range thrusts, torques and voltages are clipped.
+    """
+
+    level: str
+    thrust: float = 0.0
+    quaternion: np.ndarray | None = None
     body_rates: np.ndarray | None = None
+    torque: np.ndarray | None = None
+    motors: np.ndarray | None = None
+
+    #: The field each level commands, and its length.
+    TARGETS = {'voltages': ('motors', 4), 'thrust_torques': ('torque', 3),
+               'attitude_thrust': ('quaternion', 4), 'rates_thrust': ('body_rates', 3)}
+
+    @property
+    def target(self) -> np.ndarray:
+        """The level's commanded vector (motors, torque, quaternion or body rates)."""
+        return getattr(self, self.TARGETS[self.level][0])
+
+
+def implausible(sp: Setpoint) -> str | None:
+    """Why ``sp`` cannot be a controller's setpoint, or None."""
+    if sp.level not in OUTPUT_LEVELS:
+        return f'unknown level {sp.level!r}'
+    name, size = Setpoint.TARGETS[sp.level]
+    target = sp.target
+    if target is None or np.shape(target) != (size,):
+        return f'{sp.level}: needs {name} of {size} values'
+    if not (math.isfinite(sp.thrust) and np.all(np.isfinite(target))):
+        return f'{sp.level}: not finite'
+    if name == 'quaternion' and abs(float(np.linalg.norm(target)) - 1.0) > UNIT_TOLERANCE:
+        return f'{sp.level}: not a unit quaternion'
+    if name == 'body_rates' and np.max(np.abs(target)) > MAX_BODY_RATE:
+        return f'{sp.level}: body rate beyond {MAX_BODY_RATE:.1f} rad/s'
+    return None
+
+
+def clipped(sp: Setpoint) -> tuple[Setpoint, bool, bool]:
+    """``sp`` with its thrust in [0, 1], torques in [−1, 1] and voltages in [0, 1]; (the
+    setpoint, whether the thrust was clipped, whether a torque or voltage was)."""
+    thrust = min(1.0, max(0.0, sp.thrust))
+    name = Setpoint.TARGETS[sp.level][0]
+    target = np.asarray(sp.target, dtype=float)
+    bounded = {'torque': (-1.0, 1.0), 'motors': (0.0, 1.0)}.get(name)
+    controls = target if bounded is None else np.clip(target, *bounded)
+    out = dataclasses.replace(sp, thrust=thrust, **{name: controls})
+    return out, thrust != sp.thrust, bool(np.any(controls != target))
 
 
 @dataclass
 class SetpointJoin:
-    """Pairs the thrust and the attitude setpoint of one control step, which the controller
-    publishes on two topics with the same stamp; either may arrive first."""
+    """Pairs the thrust with the attitude setpoint or the body rates of one control step,
+    which the controller publishes on two topics with the same stamp; either may arrive first."""
 
     thrust: tuple[int, float] | None = None
-    attitude: tuple[int, np.ndarray] | None = None
+    other: tuple[int, np.ndarray] | None = None
 
     def on_thrust(self, stamp_ns: int, thrust_n: float) -> tuple[np.ndarray, float] | None:
         self.thrust = (stamp_ns, thrust_n)
         return self._pair()
 
-    def on_attitude(self, stamp_ns: int, quaternion: np.ndarray) -> tuple[np.ndarray, float] | None:
-        self.attitude = (stamp_ns, np.asarray(quaternion, dtype=float))
+    def on_target(self, stamp_ns: int, values: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """The attitude quaternion or the body rates of the step stamped ``stamp_ns``."""
+        self.other = (stamp_ns, np.asarray(values, dtype=float))
         return self._pair()
 
     def _pair(self) -> tuple[np.ndarray, float] | None:
-        """(quaternion, thrust N) once both halves of one stamp are in."""
-        if self.thrust is None or self.attitude is None or self.thrust[0] != self.attitude[0]:
+        """(the other half, thrust N) once both halves of one stamp are in."""
+        if self.thrust is None or self.other is None or self.thrust[0] != self.other[0]:
             return None
-        pair = (self.attitude[1], self.thrust[1])
-        self.thrust = self.attitude = None
+        pair = (self.other[1], self.thrust[1])
+        self.thrust = self.other = None
         return pair
 
 
@@ -360,9 +427,12 @@ class LinkCounters:
     poses_skipped: int = 0
     setpoints_received: int = 0
     setpoints_sent: int = 0
-    #: Non-finite setpoints, dropped.
+    #: Implausible setpoints (not finite, malformed, not a unit quaternion, an absurd rate,
+    #: another level than the stream's), dropped.
     setpoints_rejected: int = 0
     thrust_clipped: int = 0
+    #: Setpoints with a torque beyond [−1, 1] or a voltage beyond [0, 1] of the maximum.
+    controls_clipped: int = 0
     #: Times the controller stopped and the stream with it.
     stream_stops: int = 0
     mode_requests: int = 0
@@ -418,6 +488,10 @@ class MavlinkLink:
         self._poses = RateGate(1.0 / cfg.forward_rate_hz)
         self._setpoints = RateGate(1.0 / cfg.setpoint_rate_hz)
         self._setpoint: Setpoint | None = None
+        #: The level of the first setpoint taken; the stream never changes it.
+        self.level: str | None = None
+        #: Why the last setpoint was rejected.
+        self.last_rejection = ''
         self._covariance = covariance(cfg.position_std_m, cfg.attitude_std_rad)
         if cfg.signing_key_file:
             self.connection.setup_signing(load_signing_key(cfg.signing_key_file),
@@ -495,34 +569,45 @@ class MavlinkLink:
     # --- setpoints ------------------------------------------------------------------------------
 
     def set_setpoint(self, now: float, setpoint: Setpoint) -> bool:
-        """Take the controller's latest setpoint (streamed by :meth:`poll`); False if dropped."""
+        """Take the controller's latest setpoint (streamed by :meth:`poll`); False if dropped:
+        implausible, or of another level than the stream's first."""
         if not self.config.setpoints:
             return False
-        values = [setpoint.thrust, *setpoint.quaternion,
-                  *(() if setpoint.body_rates is None else setpoint.body_rates)]
-        if not all(math.isfinite(v) for v in values):
-            self.counters.setpoints_rejected += 1
+        reason = implausible(setpoint)
+        if reason is None and self.level not in (None, setpoint.level):
+            reason = f'{setpoint.level}: the stream is at {self.level}'
+        if reason is not None:
+            self.reject_setpoint(reason)
             return False
         self.counters.setpoints_received += 1
-        thrust = min(1.0, max(0.0, setpoint.thrust))
-        self.counters.thrust_clipped += thrust != setpoint.thrust
-        self._setpoint = dataclasses.replace(setpoint, thrust=thrust)
+        self._setpoint, thrust_clipped, controls_clipped = clipped(setpoint)
+        self.counters.thrust_clipped += thrust_clipped
+        self.counters.controls_clipped += controls_clipped
+        self.level = setpoint.level
         self.stream.on_setpoint(now)
         return True
 
+    def reject_setpoint(self, reason: str) -> None:
+        """Count a setpoint that cannot be sent (also one the node found malformed)."""
+        self.counters.setpoints_rejected += 1
+        self.last_rejection = reason
+
     def _setpoint_msg(self, now: float, sp: Setpoint) -> Any:
-        q = attitude_enu_to_ned(sp.quaternion)
-        m = self.mav
-        if sp.body_rates is None:
-            mask = (m.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-                    | m.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-                    | m.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
-            rates = np.zeros(3)
-        else:
-            mask, rates = m.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE, flu_to_frd(sp.body_rates)
+        m, cfg = self.mav, self.config
+        if sp.level in ('voltages', 'thrust_torques'):
+            group, controls = ((cfg.motor_group, list(sp.motors)) if sp.level == 'voltages' else
+                               (ATTITUDE_GROUP, [*flu_to_frd(sp.torque), sp.thrust]))
+            usec = max(0, round((now - self.start_s) * 1e6))
+            return m.MAVLink_set_actuator_control_target_message(
+                usec, group, cfg.target_system, cfg.target_component,
+                [float(c) for c in controls] + [0.0] * (8 - len(controls)))
+        if sp.level == 'attitude_thrust':
+            mask, q, rates = ATTITUDE_MASK, attitude_enu_to_ned(sp.quaternion), np.zeros(3)
+        else:  # the attitude ignored: a valid quaternion all the same (zero rotation)
+            mask, q, rates = RATES_MASK, np.array([1.0, 0.0, 0.0, 0.0]), flu_to_frd(sp.body_rates)
         boot_ms = int((now - self.start_s) * 1000) & 0xFFFFFFFF
         return m.MAVLink_set_attitude_target_message(
-            boot_ms, self.config.target_system, self.config.target_component, mask, list(q),
+            boot_ms, cfg.target_system, cfg.target_component, mask, [float(v) for v in q],
             *(float(r) for r in rates), sp.thrust)
 
     def _mode_msg(self) -> Any:

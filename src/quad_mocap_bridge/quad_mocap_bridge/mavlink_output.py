@@ -4,14 +4,22 @@ Parameters ``mavlink.*``: the link's (:class:`~quad_mocap_bridge.mavlink_link.Ma
 plus the controller's topics and the airframe. The conditioned poses of the bridge's body are
 forwarded as they are published, stamped on the link's monotonic clock with the age the node's
 clock gives them (the link's TIMESYNC answers on that clock too, so the autopilot maps the
-stamps onto its own). With ``mavlink.setpoints`` the controller's thrust
-(``/quad_smc/wrench``, force.z = F in N) and attitude setpoint (``/quad_smc/attitude_setpoint``,
-ENU/FLU quaternion), paired by their common stamp, go out as SET_ATTITUDE_TARGET with
+stamps onto its own).
 
-    thrust = F / F_max,  F_max = Σ rotors k_f (KV·V_max)²  (the airframe at full voltage),
+With ``mavlink.setpoints`` the bridge forwards the controller's setpoints at the level the
+controller announces on ``/quad_smc/output_level`` (latched: its ``output.level`` parameter,
+the one choice), from these topics, the halves of one step paired by their common stamp:
 
-clipped to [0, 1] (counted). The link is polled on the steady clock; setpoints are judged fresh
-on it too, so a paused simulation or a dead controller stops the stream either way.
+- ``voltages``: ``/quad_smc/motor_command`` (effort = V), as V / V_max;
+- ``thrust_torques``: ``/quad_smc/wrench`` (force.z = F, torque about body x, y, z);
+- ``attitude_thrust``: ``/quad_smc/wrench`` and ``/quad_smc/attitude_setpoint`` (ENU/FLU);
+- ``rates_thrust``: ``/quad_smc/wrench`` and ``/quad_smc/body_rate_setpoint`` (FLU, rad/s).
+
+Normalized by the airframe at full voltage (:class:`Limits`): thrust F / F_max, F_max = Σ rotors
+k_f (KV·V_max)²; each torque over the largest the rotors give about that axis. The first level
+announced holds for the node's life: another is refused and counted. The link is polled on the
+steady clock; setpoints are judged fresh on it too, so a paused simulation or a dead controller
+stops the stream either way.
 """
 
 from __future__ import annotations
@@ -19,15 +27,19 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from geometry_msgs.msg import QuaternionStamped, WrenchStamped
+from geometry_msgs.msg import QuaternionStamped, Vector3Stamped, WrenchStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
 from quad_core import messages as m
 from quad_core.airframe import load_airframe
 from quad_core.config import spec
+from quad_core.types import OUTPUT_LEVELS
 from quad_mocap_bridge.conditioning import Pose
 from quad_mocap_bridge.mavlink_link import (
     LinkCounters,
@@ -39,24 +51,49 @@ from quad_mocap_bridge.mavlink_link import (
 
 #: The controller publishes its telemetry reliable; a shallow queue keeps only fresh setpoints.
 SETPOINT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+#: The controller's output level is latched: a bridge started later still hears it.
+LEVEL_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 @dataclass(frozen=True)
 class LinkParams(MavlinkConfig):
     """``mavlink.*``: the link's settings, the controller's topics and the airframe."""
 
+    #: Where the controller announces its output level (std_msgs/String, latched).
+    level_topic: str = spec('/quad_smc/output_level')
     thrust_topic: str = spec('/quad_smc/wrench')
     attitude_topic: str = spec('/quad_smc/attitude_setpoint')
-    #: Name or path of the airframe whose full-voltage thrust normalizes F.
+    body_rate_topic: str = spec('/quad_smc/body_rate_setpoint')
+    motor_topic: str = spec('/quad_smc/motor_command')
+    #: Name or path of the airframe whose full-voltage thrust, torques and voltage normalize
+    #: the setpoints.
     airframe: str = spec('paper_table1')
     #: How often incoming frames are read and the heartbeat and setpoint streams served.
     poll_hz: float = spec(200.0, low=10.0, high=2000.0, unit='Hz')
 
 
-def max_thrust_n(airframe: str) -> float:
-    """Σ rotors k_f (KV·V_max)²: the airframe's total thrust at full voltage, N."""
-    frame = load_airframe(airframe)
-    return len(frame.layout[1]) * frame.propulsion.max_lift_n
+@dataclass(frozen=True)
+class Limits:
+    """The airframe at full voltage, which normalizes the controller's setpoints."""
+
+    #: F_max = Σ rotors k_f (KV·V_max)², N.
+    thrust_n: float
+    #: The largest torque about body x, y, z (FLU) that the rotors give either way: those that
+    #: push that way at full lift, the others off (eq. (2)), N·m.
+    torque_nm: np.ndarray
+    #: V_max, V.
+    voltage_v: float
+
+    @classmethod
+    def of(cls, airframe: str) -> Limits:
+        frame = load_airframe(airframe)
+        lift = frame.propulsion.max_lift_n
+        rows = frame.mixer  # (F, τ1 about y, τ2 about x, τ3 about z) of the rotor lifts
+        most = np.minimum(np.clip(rows, 0.0, None).sum(axis=1),
+                          np.clip(-rows, 0.0, None).sum(axis=1)) * lift
+        return cls(float(rows[0].sum() * lift), most[[2, 1, 3]],
+                   frame.propulsion.voltage_max_v)
 
 
 class MavlinkOutput:
@@ -64,15 +101,16 @@ class MavlinkOutput:
 
     def __init__(self, node: Node, cfg: LinkParams) -> None:
         self.node, self.cfg = node, cfg
-        self.max_thrust_n = max_thrust_n(cfg.airframe) if cfg.setpoints else 0.0
+        self.limits = Limits.of(cfg.airframe) if cfg.setpoints else None
         self.link = MavlinkLink.open(cfg, time.monotonic())
         self.join = SetpointJoin()
+        #: The controller's output level, once announced; announcements of another refused.
+        self.level: str | None = None
+        self.levels_refused = 0
         self._reported = LinkCounters()
+        self._refused_reported = 0
         if cfg.setpoints:
-            node.create_subscription(WrenchStamped, cfg.thrust_topic, self._on_thrust,
-                                     SETPOINT_QOS)
-            node.create_subscription(QuaternionStamped, cfg.attitude_topic, self._on_attitude,
-                                     SETPOINT_QOS)
+            node.create_subscription(String, cfg.level_topic, self._on_level, LEVEL_QOS)
         node.create_timer(1.0 / cfg.poll_hz, lambda: self.link.poll(time.monotonic()),
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         node.get_logger().info(f'MAVLink link on {cfg.url}: poses as {cfg.forward}'
@@ -89,18 +127,60 @@ class MavlinkOutput:
         age = self.node.get_clock().now().nanoseconds * 1e-9 - pose.stamp
         self.link.forward_pose(pose.stamp, pose.position, pose.quaternion, age)
 
-    def _on_thrust(self, msg: WrenchStamped) -> None:
-        self._offer(self.join.on_thrust(m.stamp_ns(msg.header.stamp), msg.wrench.force.z))
+    def _on_level(self, msg: String) -> None:
+        """The controller's output level: subscribe to what it needs, once."""
+        level, log = msg.data, self.node.get_logger()
+        if self.level is None and level in OUTPUT_LEVELS:
+            self.level = level
+            self._subscribe(level)
+            log.info(f'MAVLink setpoints at the controller\'s level: {level}')
+        elif level != self.level:
+            self.levels_refused += 1
+            log.error(f'refused output level {level!r}: the setpoints stay '
+                      f'{self.level or "off (not one of " + ", ".join(OUTPUT_LEVELS) + ")"}')
+
+    def _subscribe(self, level: str) -> None:
+        cfg, sub = self.cfg, self.node.create_subscription
+        if level == 'voltages':
+            sub(JointState, cfg.motor_topic, self._on_motors, SETPOINT_QOS)
+            return
+        sub(WrenchStamped, cfg.thrust_topic, self._on_wrench, SETPOINT_QOS)
+        if level == 'attitude_thrust':
+            sub(QuaternionStamped, cfg.attitude_topic, self._on_attitude, SETPOINT_QOS)
+        elif level == 'rates_thrust':
+            sub(Vector3Stamped, cfg.body_rate_topic, self._on_body_rate, SETPOINT_QOS)
+
+    def _on_motors(self, msg: JointState) -> None:
+        voltage = m.from_motor(msg)
+        if voltage is None:
+            return self.link.reject_setpoint('voltages: malformed motor command')
+        self._set(Setpoint('voltages', motors=voltage / self.limits.voltage_v))
+
+    def _on_wrench(self, msg: WrenchStamped) -> None:
+        w = msg.wrench
+        if self.level == 'thrust_torques':
+            torque = np.array([w.torque.x, w.torque.y, w.torque.z]) / self.limits.torque_nm
+            return self._set(Setpoint('thrust_torques', w.force.z / self.limits.thrust_n,
+                                      torque=torque))
+        self._offer(self.join.on_thrust(m.stamp_ns(msg.header.stamp), w.force.z))
 
     def _on_attitude(self, msg: QuaternionStamped) -> None:
         q = msg.quaternion
-        self._offer(self.join.on_attitude(m.stamp_ns(msg.header.stamp), [q.w, q.x, q.y, q.z]))
+        self._offer(self.join.on_target(m.stamp_ns(msg.header.stamp), [q.w, q.x, q.y, q.z]))
+
+    def _on_body_rate(self, msg: Vector3Stamped) -> None:
+        v = msg.vector
+        self._offer(self.join.on_target(m.stamp_ns(msg.header.stamp), [v.x, v.y, v.z]))
 
     def _offer(self, pair: tuple | None) -> None:
+        """Both halves of a step: the attitude quaternion or body rates, and the thrust."""
         if pair is not None:
-            quaternion, thrust_n = pair
-            self.link.set_setpoint(time.monotonic(),
-                                   Setpoint(quaternion, thrust_n / self.max_thrust_n))
+            target, thrust_n = pair
+            field = 'quaternion' if self.level == 'attitude_thrust' else 'body_rates'
+            self._set(Setpoint(self.level, thrust_n / self.limits.thrust_n, **{field: target}))
+
+    def _set(self, setpoint: Setpoint) -> None:
+        self.link.set_setpoint(time.monotonic(), setpoint)
 
     def status(self) -> DiagnosticStatus:
         """Health of the link since the last report: the autopilot heard, nothing refused."""
@@ -112,8 +192,12 @@ class MavlinkOutput:
                      'setpoints_rejected'):
             if getattr(c, name) != getattr(before, name):
                 problems.append(f'{name} {getattr(c, name) - getattr(before, name)}')
-        self._reported = LinkCounters(**c.as_dict())
-        values = {**c.as_dict(), 'phase': self.link.stream.phase.value,
+        if self.levels_refused != self._refused_reported:
+            problems.append(f'levels_refused {self.levels_refused - self._refused_reported}')
+        self._reported, self._refused_reported = LinkCounters(**c.as_dict()), self.levels_refused
+        values = {**c.as_dict(), 'levels_refused': self.levels_refused,
+                  'level': self.level or '', 'last_rejection': self.link.last_rejection,
+                  'phase': self.link.stream.phase.value,
                   'link_up': self.link.link_up(now), 'url': self.cfg.url,
                   'forward': self.cfg.forward, 'signed': bool(self.cfg.signing_key_file),
                   'require_signing': self.cfg.require_signing}

@@ -1,9 +1,10 @@
 """A stand-in autopilot for the MAVLink link tests: pymavlink on loopback, as PX4 or a ground
 station would use it, in a process of its own.
 
-It binds ``udpin:127.0.0.1:0`` and prints ``PORT <n>``. Until its stdin closes it decodes every
-frame that comes in and records it: its type and fields, whether it carries a signature block,
-whether that signature verified against ``--key``, its link id and arrival time (monotonic).
+It binds ``udpin:127.0.0.1:0`` and prints ``PORT <n>``. Until its stdin closes, and then all
+that is still queued, it decodes every frame that comes in and records it: its type and
+fields, whether it carries a signature block, whether that signature verified against
+``--key``, its link id and arrival time (monotonic).
 With ``--key`` it signs what it sends and rejects unsigned or badly signed frames (pymavlink
 then hands them over as BAD_DATA, recorded too).
 
@@ -120,10 +121,11 @@ class Peer:
 
     def run(self) -> None:
         print(f'PORT {self.conn.port.getsockname()[1]}', flush=True)
-        while True:
+        done = False
+        while not done:
             ready, _, _ = select.select([self.conn.port, sys.stdin], [], [], 1.0)
-            if sys.stdin in ready and not sys.stdin.readline():
-                break
+            done = sys.stdin in ready and not sys.stdin.readline()
+            # drained before leaving too: all that was sent before stdin closed is recorded
             while (msg := self.conn.recv_msg()) is not None:
                 self.on_message(msg)
         print(json.dumps({'records': self.records, 'sent': self.sent,

@@ -208,12 +208,12 @@ def test_join_pairs_one_stamp_in_either_order():
     j = SetpointJoin()
     q = np.array([1.0, 0.0, 0.0, 0.0])
     assert j.on_thrust(10, 15.0) is None
-    got = j.on_attitude(10, q)
+    got = j.on_target(10, q)
     assert got is not None and got[1] == 15.0 and np.array_equal(got[0], q)
-    assert j.on_attitude(20, q) is None and j.on_thrust(19, 1.0) is None
+    assert j.on_target(20, q) is None and j.on_thrust(19, 1.0) is None
     got = j.on_thrust(20, 2.0)
     assert got is not None and got[1] == 2.0
-    assert j.on_thrust(30, 3.0) is None and j.on_attitude(40, q) is None
+    assert j.on_thrust(30, 3.0) is None and j.on_target(40, q) is None
 
 
 def encoder(key: bytes, link_id: int, timestamp: int):

@@ -17,7 +17,15 @@ import numpy as np
 import pytest
 
 from quad_core.rotation import quat_from_euler
-from quad_mocap_bridge.mavlink_link import MavlinkConfig, MavlinkLink, Phase, Setpoint
+from quad_mocap_bridge.mavlink_link import (
+    MavlinkConfig,
+    MavlinkLink,
+    Phase,
+    Setpoint,
+    euler_zyx,
+    flu_to_frd,
+    mavlink2,
+)
 
 PEER = Path(__file__).with_name('mavlink_peer.py')
 POSE_Q = np.array(quat_from_euler(0.1, 0.2, 0.3))      # ENU/FLU
@@ -53,13 +61,17 @@ def keys(tmp_path: Path) -> tuple[str, str]:
     return str(good), str(wrong)
 
 
+def attitude(thrust: float) -> Setpoint:
+    return Setpoint('attitude_thrust', thrust, quaternion=SETPOINT_Q)
+
+
 def fly(link: MavlinkLink, seconds: float, setpoints_until: float = 0.0,
-        thrust: Callable[[float], float] = lambda t: 0.55,
-        rates: np.ndarray | None = None) -> tuple[list[Phase], float, list[int]]:
+        setpoint: Callable[[float], Setpoint] = lambda t: attitude(0.55)
+        ) -> tuple[list[Phase], float, list[int]]:
     """Poll the link for ``seconds`` of a simulated clock (STEP_S per poll, never ahead of the
     wall clock, so the peer answers in time), feeding 100 Hz poses (stamps 1000 s + k × 10 ms,
     as a simulation's clock, captured as they are given) and, until ``setpoints_until``, 100 Hz
-    setpoints (with body rates if given); (the stream phases seen, when the last setpoint was
+    ``setpoint(t)``; (the stream phases seen, when the last setpoint was
     given, ms on the link's clock, and when each pose k was given, monotonic ns)."""
     start, phases, k, last, given = time.monotonic(), [], 0, math.nan, []
     for step in range(round(seconds / STEP_S)):
@@ -68,7 +80,7 @@ def fly(link: MavlinkLink, seconds: float, setpoints_until: float = 0.0,
             given.append(time.monotonic_ns())
             link.forward_pose(1000.0 + 0.01 * k, np.array([1.0 + 0.01 * k, 2.0, 3.0]), POSE_Q)
             if now - start < setpoints_until:
-                link.set_setpoint(now, Setpoint(SETPOINT_Q, thrust(now - start), rates))
+                link.set_setpoint(now, setpoint(now - start))
                 last = (now - link.start_s) * 1000
             k += 1
         link.poll(now)
@@ -104,7 +116,7 @@ def test_signed_link_mocap_setpoints_offboard_and_forgeries_rejected(tmp_path):
     link = MavlinkLink.open(config, time.monotonic())
     try:
         phases, last_ms, given = fly(link, 2.2, setpoints_until=1.6,
-                                     thrust=lambda t: 0.55 if t < 1.0 else 1.4)
+                                     setpoint=lambda t: attitude(0.55 if t < 1.0 else 1.4))
     finally:
         link.close()
     result = peer.finish()
@@ -205,7 +217,8 @@ def test_unsigned_peer_odometry_frames_and_unverified_counted(tmp_path):
                                           forward='odometry', forward_rate_hz=25.0),
                             time.monotonic())
     try:
-        _, _, given = fly(link, 1.1, setpoints_until=1.1, rates=np.array([0.1, 0.2, 0.3]))
+        _, _, given = fly(link, 1.1, setpoints_until=1.1, setpoint=lambda t: Setpoint(
+            'rates_thrust', 0.55, body_rates=np.array([0.1, 0.2, 0.3])))
     finally:
         link.close()
     result = peer.finish()
@@ -232,3 +245,87 @@ def test_unsigned_peer_odometry_frames_and_unverified_counted(tmp_path):
     assert c.unverified_accepted == c.messages_received == sum(sent.values())
     assert c.heartbeats_received == sum(sent.values()) - 1  # and a TIMESYNC request
     assert c.signature_rejected == 0
+
+
+def given_at(level: str, k: int) -> Setpoint:
+    """Setpoint k of a 100 Hz stream at ``level``, every value changing with k; at k = 50 one
+    value out of range (clipped)."""
+    r = 0.001 * k
+    thrust = 1.3 if k == 50 else 0.4 + r
+    if level == 'voltages':
+        return Setpoint(level, motors=np.array([0.2 + r, 0.3, 1.2 if k == 50 else 0.4, 0.5 - r]))
+    if level == 'thrust_torques':
+        return Setpoint(level, thrust, torque=np.array([0.1 + r, -0.2, -1.5 if k == 50 else 0.3]))
+    if level == 'attitude_thrust':
+        return Setpoint(level, thrust, quaternion=np.array(quat_from_euler(0.05, -0.1, 0.4 + r)))
+    return Setpoint(level, thrust, body_rates=np.array([0.1 + r, -0.2, 0.3 - r]))
+
+
+def sent_back(level: str, f: dict) -> tuple[float, np.ndarray, int]:
+    """A received frame's (thrust, the level's vector back in ROS FLU/ENU, index k of the
+    setpoint it carried, from its time on the link's clock)."""
+    mav = mavlink2()
+    if level in ('voltages', 'thrust_torques'):
+        c, k = np.array(f['controls']), round(f['time_usec'] / 10_000)
+        if level == 'voltages':
+            assert f['group_mlx'] == 2 and list(c[4:]) == [0.0] * 4
+            return math.nan, c[:4], k
+        assert f['group_mlx'] == 0 and list(c[4:]) == [0.0] * 4
+        return c[3], flu_to_frd(c[:3]), k
+    k = round(f['time_boot_ms'] / 10)
+    if level == 'attitude_thrust':
+        ignore = (mav.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                  | mav.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                  | mav.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+        assert f['type_mask'] == ignore == 7
+        roll, pitch, yaw = euler_zyx(np.array(f['q']))  # NED/FRD: (φ, −θ, π/2 − ψ)
+        return f['thrust'], np.array(quat_from_euler(roll, -pitch, math.pi / 2 - yaw)), k
+    assert f['type_mask'] == mav.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE == 128
+    assert f['q'] == [1.0, 0.0, 0.0, 0.0]  # ignored, yet a valid quaternion
+    return f['thrust'], flu_to_frd(np.array([f['body_roll_rate'], f['body_pitch_rate'],
+                                             f['body_yaw_rate']])), k
+
+
+@pytest.mark.parametrize('level, message', [
+    ('voltages', 'SET_ACTUATOR_CONTROL_TARGET'), ('thrust_torques', 'SET_ACTUATOR_CONTROL_TARGET'),
+    ('attitude_thrust', 'SET_ATTITUDE_TARGET'), ('rates_thrust', 'SET_ATTITUDE_TARGET')])
+def test_each_output_level_reaches_the_autopilot_as_given(level, message):
+    """1 s of 100 Hz setpoints at one level, streamed at 50 Hz on a simulated clock: each frame
+    the autopilot decodes, converted back to ROS frames, is the setpoint given last before it
+    was sent (float32), clipped where it was out of range; nothing else is streamed."""
+    peer = Peer()
+    start = 100.0
+    link = MavlinkLink.open(MavlinkConfig(url=peer.url, setpoints=True, forward='none',
+                                          setpoint_rate_hz=50.0, motor_group=2), start)
+    try:
+        for k in range(100):
+            now = start + 0.01 * k
+            assert link.set_setpoint(now, given_at(level, k))
+            link.poll(now)
+    finally:
+        link.close()
+    records = peer.finish()['records']
+    frames = of(records, message)
+    assert {r['type'] for r in records} - {'HEARTBEAT', 'TIMESYNC'} == {message}
+    assert len(frames) == 50 == link.counters.setpoints_sent
+    ks = []
+    for frame in frames:
+        thrust, values, k = sent_back(level, frame['fields'])
+        expected_thrust, expected = clipped_values(given_at(level, k))
+        assert values == pytest.approx(expected, abs=F32), k
+        if level != 'voltages':
+            assert thrust == pytest.approx(expected_thrust, abs=F32), k
+        ks.append(k)
+    assert ks == list(range(0, 100, 2)) and 50 in ks  # the clipped one went out, clipped
+    c = link.counters
+    assert (c.setpoints_received, c.setpoints_rejected) == (100, 0)
+    assert (c.thrust_clipped, c.controls_clipped) == {
+        'voltages': (0, 1), 'thrust_torques': (1, 1)}.get(level, (1, 0))
+
+
+def clipped_values(sp: Setpoint) -> tuple[float, np.ndarray]:
+    """What the autopilot must get for ``sp``: thrust in [0, 1], torques in [−1, 1], voltages
+    in [0, 1] (worked out here, not by the link's code)."""
+    bounds = {'thrust_torques': (-1.0, 1.0), 'voltages': (0.0, 1.0)}.get(sp.level)
+    values = np.asarray(sp.target, dtype=float)
+    return min(max(sp.thrust, 0.0), 1.0), values if bounds is None else np.clip(values, *bounds)

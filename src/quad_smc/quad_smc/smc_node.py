@@ -13,7 +13,7 @@ import sys
 from dataclasses import dataclass
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped, QuaternionStamped, WrenchStamped
+from geometry_msgs.msg import PoseStamped, QuaternionStamped, Vector3Stamped, WrenchStamped
 from nav_msgs.msg import Odometry, Path
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
@@ -25,7 +25,7 @@ from quad_core.nodes import LATCHED, RELIABLE, SuiteNode, run, take_all
 from quad_core.params import declare
 from quad_core.rotation import quat_from_euler
 from quad_core.scenario import load_sections
-from quad_core.types import VehicleState
+from quad_core.types import OUTPUT_LEVELS, VehicleState
 from quad_smc.flight import STATES, FlightConfig, FlightPlan
 from quad_smc.onboard import Onboard, Step
 from quad_smc.scenario import SmcScenario
@@ -34,6 +34,16 @@ SURFACES = ['s_x', 's_y', 's_z', 's_theta', 's_phi', 's_psi']
 COMMANDS = ('arm', 'takeoff', 'start_mission', 'hold', 'land', 'disarm', 'kill')
 #: The reasons of the flight manager's failsafe transitions.
 FAILSAFES = ('pose stale', 'pose lost', 'geofence')
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    """``output.*``: what a flight controller is handed, announced latched on
+    ``/quad_smc/output_level`` so that the bridge's MAVLink setpoints follow it. The motor
+    command goes out at every level (the simulator flies it); ``rates_thrust`` adds the attitude
+    stage's body-rate setpoint (``/quad_smc/body_rate_setpoint``) to the telemetry."""
+
+    level: str = spec('attitude_thrust', choices=OUTPUT_LEVELS)
 
 
 @dataclass(frozen=True)
@@ -64,6 +74,7 @@ class SmcParams:
     #: motor command and the reference go out every step).
     telemetry_every: int = spec(1, low=1, high=1000)
     flight: FlightConfig = spec(FlightConfig())
+    output: OutputConfig = spec(OutputConfig())
 
 
 class SmcNode(SuiteNode):
@@ -93,6 +104,10 @@ class SmcNode(SuiteNode):
         self.pub_surfaces = pub(JointState, '/quad_smc/sliding_surfaces', RELIABLE)
         self.pub_estimate = pub(Odometry, '/quad_smc/estimate', RELIABLE)
         self.pub_state = pub(String, '/quad_smc/flight_state', LATCHED)
+        self.pub_level = pub(String, '/quad_smc/output_level', LATCHED)
+        self.pub_level.publish(String(data=cfg.output.level))
+        self.pub_body_rate = (pub(Vector3Stamped, '/quad_smc/body_rate_setpoint', RELIABLE)
+                              if cfg.output.level == 'rates_thrust' else None)
         self.pub_paths = (pub(Path, '/quad_smc/path/desired', RELIABLE),
                           pub(Path, '/quad_smc/path/actual', RELIABLE))
         sensors = self.sensor_qos()
@@ -240,6 +255,12 @@ class SmcNode(SuiteNode):
         o = setpoint.quaternion
         o.w, o.x, o.y, o.z = q
         self.pub_attitude.publish(setpoint)
+        if self.pub_body_rate is not None:  # the attitude stage's (p, q, r), FLU
+            rates = Vector3Stamped()
+            rates.header.stamp, rates.header.frame_id = stamp, m.BODY
+            v = rates.vector
+            v.x, v.y, v.z = cmd['body_rate'].tolist()
+            self.pub_body_rate.publish(rates)
         self._grow_paths(t, ref['position'], state.position[0], yaw_q, attitude)
 
     def _grow_paths(self, t: float, desired: np.ndarray, actual: np.ndarray, yaw_q: tuple,
