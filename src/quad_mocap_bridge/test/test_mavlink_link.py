@@ -1,6 +1,7 @@
 """The MAVLink link's pure parts: ENU/FLU → NED/FRD against hand-computed values, the
-covariance layout, the signing key file, the config ranges, the rate gate, the offboard rules
-and the pairing of thrust with attitude."""
+covariance layout, the signing key file, the config ranges, the rate gate, the offboard rules,
+the pairing of thrust with attitude or body rates, the setpoints' plausibility and the airframe
+limits that normalize them."""
 
 from __future__ import annotations
 
@@ -13,12 +14,15 @@ from quad_core.config import ConfigError, parse
 from quad_core.rotation import quat_from_euler
 from quad_mocap_bridge.mavlink_link import (
     ACK_TIMEOUT_S,
+    ATTITUDE_MASK,
     MODE_TRIES,
+    RATES_MASK,
     MavlinkConfig,
     MavlinkLink,
     OffboardStream,
     Phase,
     RateGate,
+    Setpoint,
     SetpointJoin,
     SigningKeyError,
     attitude_enu_to_ned,
@@ -30,6 +34,7 @@ from quad_mocap_bridge.mavlink_link import (
     load_signing_key,
     mavlink2,
 )
+from quad_mocap_bridge.mavlink_output import Limits
 
 H = math.sqrt(0.5)
 
@@ -292,3 +297,63 @@ class _Request:
 
     def get_srcSystem(self) -> int:  # noqa: N802 (pymavlink's name)
         return 1
+
+
+def test_setpoint_type_masks_are_the_mavlink_bits():
+    mav = mavlink2()
+    assert ATTITUDE_MASK == (mav.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                             | mav.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                             | mav.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+    assert RATES_MASK == mav.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+
+
+RATES = np.array([0.1, -0.2, 0.3])
+
+
+@pytest.mark.parametrize('bad, reason', [
+    (Setpoint('rates_thrust', math.nan, body_rates=RATES), 'rates_thrust: not finite'),
+    (Setpoint('rates_thrust', 0.5, body_rates=np.array([0.0, math.inf, 0.0])), 'not finite'),
+    (Setpoint('rates_thrust', 0.5, body_rates=np.array([0.0, 0.0, 40.0])),
+     'body rate beyond 34.9 rad/s'),
+    (Setpoint('rates_thrust', 0.5, body_rates=RATES[:2]), 'needs body_rates of 3 values'),
+    (Setpoint('rates_thrust', 0.5, quaternion=np.array([1.0, 0, 0, 0])), 'needs body_rates'),
+    (Setpoint('hover', 0.5, body_rates=RATES), "unknown level 'hover'"),
+    (Setpoint('attitude_thrust', 0.5, quaternion=np.array([1.0, 0, 0, 0])),
+     'attitude_thrust: the stream is at rates_thrust'),
+])
+def test_an_implausible_setpoint_is_dropped_counted_and_the_next_taken(bad, reason):
+    """Whatever comes in, nothing but a plausible setpoint of the stream's level is streamed,
+    and the genuine stream is taken again at once."""
+    link = MavlinkLink(MavlinkConfig(url='udpout:127.0.0.1:9', setpoints=True), None, 0.0)
+    good = Setpoint('rates_thrust', 0.5, body_rates=RATES)
+    assert link.set_setpoint(0.00, good)
+    assert not link.set_setpoint(0.01, bad)
+    assert reason in link.last_rejection
+    assert link.level == 'rates_thrust'  # still streaming the good one
+    np.testing.assert_array_equal(link._setpoint.body_rates, RATES)
+    assert link.set_setpoint(0.02, good)
+    c = link.counters
+    assert (c.setpoints_received, c.setpoints_rejected) == (2, 1)
+
+
+@pytest.mark.parametrize('q', [(2.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (1.0, 0.1, 0.0, 0.0)])
+def test_an_attitude_that_is_not_a_unit_quaternion_is_dropped(q):
+    link = MavlinkLink(MavlinkConfig(url='udpout:127.0.0.1:9', setpoints=True), None, 0.0)
+    assert not link.set_setpoint(0.0, Setpoint('attitude_thrust', 0.5, quaternion=np.array(q)))
+    assert 'not a unit quaternion' in link.last_rejection and link.level is None
+
+
+def test_setpoints_off_takes_none_and_counts_none():
+    link = MavlinkLink(MavlinkConfig(url='udpout:127.0.0.1:9'), None, 0.0)
+    assert not link.set_setpoint(0.0, Setpoint('rates_thrust', 0.5, body_rates=RATES))
+    assert link.counters.setpoints_received == link.counters.setpoints_rejected == 0
+
+
+def test_limits_of_the_paper_airframe_by_hand():
+    """Table 1: l = 0.35 m, c_τ = 0.035 m, one rotor's lift f = k_f (KV·V_max)² at 11.1 V; the
+    "+" frame rolls and pitches on one rotor's lift at arm l, and yaws on two rotors' c_τ f."""
+    f = 1.0e-5 * (102.6 * 11.1) ** 2
+    limits = Limits.of('paper_table1')
+    assert limits.thrust_n == pytest.approx(4 * f) == pytest.approx(51.9, abs=0.05)
+    np.testing.assert_allclose(limits.torque_nm, [0.35 * f, 0.35 * f, 2 * 0.035 * f])
+    assert limits.voltage_v == 11.1
