@@ -2,8 +2,8 @@
 and the controller's thrust and attitude setpoint; the bridge runs as its own process; a
 pymavlink autopilot (src/quad_mocap_bridge/test/mavlink_peer.py) in a third process receives
 what the bridge forwards, signed, and checks it, the pose stamps mapped onto its own clock
-through TIMESYNC as PX4 maps them, for live and for replayed poses. A bad key file fails the
-node at start."""
+through TIMESYNC as PX4 maps them, for live and for replayed poses; the setpoints at each
+output level the controller announces. A bad key file fails the node at start."""
 
 from __future__ import annotations
 
@@ -22,11 +22,13 @@ from pathlib import Path
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped, QuaternionStamped, WrenchStamped
+from geometry_msgs.msg import PoseStamped, QuaternionStamped, Vector3Stamped, WrenchStamped
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
 from quad_core import messages as m
 from quad_core.airframe import load_airframe
@@ -36,6 +38,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PEER = ROOT / 'src/quad_mocap_bridge/test/mavlink_peer.py'
 BRIDGE = 'quad_mocap_bridge'
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 F32 = 1e-6
 LATENCY_NS = 10_000_000
 pytestmark = pytest.mark.filterwarnings('ignore:module .sre_:DeprecationWarning')
@@ -160,6 +164,7 @@ def _fly_live(node: Node, executor: SingleThreadedExecutor, bridge: subprocess.P
     poses = node.create_publisher(PoseStamped, '/quad_sim/mocap/pose', qos_profile_sensor_data)
     wrench = node.create_publisher(WrenchStamped, '/quad_smc/wrench', RELIABLE)
     attitude = node.create_publisher(QuaternionStamped, '/quad_smc/attitude_setpoint', RELIABLE)
+    announce(node, 'attitude_thrust')
     frame = load_airframe('paper_table1')
     p = frame.propulsion
     f_max = 4 * p.thrust_coefficient * (p.kv_rad_s_per_v * p.voltage_max_v) ** 2
@@ -173,6 +178,7 @@ def _fly_live(node: Node, executor: SingleThreadedExecutor, bridge: subprocess.P
     captured = []  # when each pose was captured, on this machine's monotonic clock (ns)
     # only a bound for a bridge that never comes; a busy machine may take its time
     deadline = time.monotonic() + 60.0
+    # (the setpoint topics once the bridge has heard the level)
     while min(pub.get_subscription_count() for pub in (poses, wrench, attitude)) == 0:
         assert bridge.poll() is None, bridge.communicate()
         assert time.monotonic() < deadline, 'the bridge did not subscribe in 60 s'
@@ -206,6 +212,13 @@ def _fly_live(node: Node, executor: SingleThreadedExecutor, bridge: subprocess.P
         assert time.monotonic() < deadline + 60.0, 'the setpoint stream did not stop'
         spin(0.05)
     return (statuses, captured, *finish(bridge, peer))
+
+
+def announce(node: Node, level: str):
+    """The controller's output level, latched as smc_node publishes it."""
+    pub = node.create_publisher(String, '/quad_smc/output_level', LATCHED)
+    pub.publish(String(data=level))
+    return pub
 
 
 def test_bad_signing_key_file_fails_the_node_naming_it(tmp_path, env):
@@ -284,3 +297,113 @@ def test_a_replayed_file_of_another_body_and_epoch_goes_out_on_the_link_clock(tm
         assert started - slack <= mapped <= frame['t_ns'] + slack, mapped - started
     xs = [f['fields']['y'] for f in frames]  # ENU x is NED y
     assert xs == sorted(xs) and xs[0] == pytest.approx(1.0, abs=F32)
+
+
+#: What this test's controller sends at each level (paper_table1), and what the autopilot must
+#: get: V / V_max; thrust F / F_max with torques over the frame's most (l·f, l·f, 2 c_τ f), FRD;
+#: body rates in FRD with the attitude ignored.
+VOLTAGES = [3.0, 4.0, 5.0, 6.0]
+TORQUE = (0.2, -0.3, 0.05)  # N·m about body x, y, z (FLU)
+BODY_RATES = (0.1, 0.2, -0.3)  # rad/s, FLU
+
+
+def expected_frame(level: str) -> tuple[str, dict]:
+    p = load_airframe('paper_table1').propulsion
+    f = p.thrust_coefficient * (p.kv_rad_s_per_v * p.voltage_max_v) ** 2
+    if level == 'voltages':
+        return 'SET_ACTUATOR_CONTROL_TARGET', {
+            'group_mlx': 1, 'controls': [v / p.voltage_max_v for v in VOLTAGES] + [0.0] * 4}
+    if level == 'thrust_torques':
+        x, y, z = (t / m_ for t, m_ in zip(TORQUE, (0.35 * f, 0.35 * f, 2 * 0.035 * f)))
+        return 'SET_ACTUATOR_CONTROL_TARGET', {
+            'group_mlx': 0, 'controls': [x, -y, -z, 0.5] + [0.0] * 4}
+    return 'SET_ATTITUDE_TARGET', {
+        'type_mask': 128, 'thrust': 0.5, 'q': [1.0, 0.0, 0.0, 0.0], 'body_roll_rate': 0.1,
+        'body_pitch_rate': -0.2, 'body_yaw_rate': 0.3}
+
+
+@pytest.mark.parametrize('level', ['voltages', 'thrust_torques', 'rates_thrust'])
+def test_the_bridge_sends_the_level_the_controller_announces(tmp_path, env, monkeypatch,
+                                                              level):
+    """The controller announces its level (latched) and publishes that level's topics; the
+    autopilot gets that level's message, type_mask and values, and nothing of another level;
+    a second announcement of another level is refused and reported."""
+    key = tmp_path / 'link.key'
+    key.write_bytes(os.urandom(32))
+    peer, url = start_peer(key)
+    bridge = start_bridge(env, body=f'quad_{os.getpid()}', diagnostics_period_s=0.2, **{
+        'mavlink.url': url, 'mavlink.signing_key_file': str(key), 'mavlink.setpoints': 'true',
+        'mavlink.forward': 'none'})
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    with probe(env, 'mavlink_level_probe', bridge, peer) as (node, executor):
+        statuses, err, result = _fly_level(node, executor, bridge, peer, level)
+    message, fields = expected_frame(level)
+    frames = [r['fields'] for r in result['records'] if r['type'] in (
+        'SET_ACTUATOR_CONTROL_TARGET', 'SET_ATTITUDE_TARGET')]
+    assert len(frames) >= 25 and {r['type'] for r in result['records']} - {
+        'HEARTBEAT', 'TIMESYNC'} == {message}
+    for frame in frames:
+        for name, value in fields.items():
+            assert frame[name] == pytest.approx(value, abs=F32), name
+    last = statuses[-1]
+    assert last['output_level'] == level and int(last['setpoints_sent']) == len(frames)
+    assert int(last['levels_refused']) == 1 and int(last['setpoints_rejected']) == 0
+    assert "refused output level 'attitude_thrust'" in err
+
+
+def _fly_level(node: Node, executor: SingleThreadedExecutor, bridge: subprocess.Popen,
+               peer: subprocess.Popen, level: str) -> tuple[list[dict], str, dict]:
+    """Announce ``level``, then 1 s of its setpoints at 100 Hz, another level announced half
+    way; (the link's diagnostics, the bridge's stderr, the peer's result)."""
+    statuses: list[dict] = []
+    node.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: statuses.extend(
+        {kv.key: kv.value for kv in s.values} for s in msg.status
+        if s.name == f'{BRIDGE}: mavlink'), RELIABLE)
+    announcer = announce(node, level)
+    frame = load_airframe('paper_table1')
+    p = frame.propulsion
+    f_max = 4 * p.thrust_coefficient * (p.kv_rad_s_per_v * p.voltage_max_v) ** 2
+    pubs = {'motor': node.create_publisher(JointState, '/quad_smc/motor_command', RELIABLE),
+            'wrench': node.create_publisher(WrenchStamped, '/quad_smc/wrench', RELIABLE),
+            'rates': node.create_publisher(Vector3Stamped, '/quad_smc/body_rate_setpoint',
+                                           RELIABLE)}
+    needed = {'voltages': ['motor'], 'thrust_torques': ['wrench'],
+              'rates_thrust': ['wrench', 'rates']}[level]
+
+    def spin(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.005)
+
+    deadline = time.monotonic() + 60.0  # only a bound for a bridge that never subscribes
+    while min(pubs[n].get_subscription_count() for n in needed) == 0:
+        assert bridge.poll() is None, bridge.communicate()
+        assert time.monotonic() < deadline, f'the bridge did not subscribe to {needed} in 60 s'
+        spin(0.05)
+    assert all(pubs[n].get_subscription_count() == 0 for n in pubs if n not in needed)
+    spin(0.3)
+    for k in range(100):
+        stamp = m.to_time(1000.0 + 0.01 * k)
+        if level == 'voltages':
+            motor = m.motor_msg(1000.0 + 0.01 * k, VOLTAGES, [0.0] * 4)
+            pubs['motor'].publish(motor)
+        else:
+            wrench = WrenchStamped()
+            wrench.header.stamp, wrench.wrench.force.z = stamp, 0.5 * f_max
+            t = wrench.wrench.torque
+            t.x, t.y, t.z = TORQUE
+            if level == 'rates_thrust':  # before its thrust: paired by stamp
+                rates = Vector3Stamped()
+                rates.header.stamp = stamp
+                rates.vector.x, rates.vector.y, rates.vector.z = BODY_RATES
+                pubs['rates'].publish(rates)
+            pubs['wrench'].publish(wrench)
+        if k == 50:
+            announcer.publish(String(data='attitude_thrust'))
+        spin(0.01)
+    first = None
+    while first is None or first + 1 >= len(statuses):  # stopped, and a report after that
+        assert time.monotonic() < deadline + 60.0, 'the setpoint stream did not stop'
+        spin(0.05)
+        first = next((k for k, st in enumerate(statuses) if st['phase'] == 'stopped'), None)
+    return (statuses, *finish(bridge, peer))

@@ -196,7 +196,7 @@ class MavlinkOutput:
             problems.append(f'levels_refused {self.levels_refused - self._refused_reported}')
         self._reported, self._refused_reported = LinkCounters(**c.as_dict()), self.levels_refused
         values = {**c.as_dict(), 'levels_refused': self.levels_refused,
-                  'level': self.level or '', 'last_rejection': self.link.last_rejection,
+                  'output_level': self.level or '', 'last_rejection': self.link.last_rejection,
                   'phase': self.link.stream.phase.value,
                   'link_up': self.link.link_up(now), 'url': self.cfg.url,
                   'forward': self.cfg.forward, 'signed': bool(self.cfg.signing_key_file),
