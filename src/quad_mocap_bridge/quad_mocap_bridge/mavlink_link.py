@@ -395,7 +395,7 @@ class SetpointJoin:
     which the controller publishes on two topics with the same stamp; either may arrive first."""
 
     thrust: tuple[int, float] | None = None
-    other: tuple[int, np.ndarray] | None = None
+    target: tuple[int, np.ndarray] | None = None
 
     def on_thrust(self, stamp_ns: int, thrust_n: float) -> tuple[np.ndarray, float] | None:
         self.thrust = (stamp_ns, thrust_n)
@@ -403,15 +403,15 @@ class SetpointJoin:
 
     def on_target(self, stamp_ns: int, values: np.ndarray) -> tuple[np.ndarray, float] | None:
         """The attitude quaternion or the body rates of the step stamped ``stamp_ns``."""
-        self.other = (stamp_ns, np.asarray(values, dtype=float))
+        self.target = (stamp_ns, np.asarray(values, dtype=float))
         return self._pair()
 
     def _pair(self) -> tuple[np.ndarray, float] | None:
         """(the other half, thrust N) once both halves of one stamp are in."""
-        if self.thrust is None or self.other is None or self.thrust[0] != self.other[0]:
+        if self.thrust is None or self.target is None or self.thrust[0] != self.target[0]:
             return None
-        pair = (self.other[1], self.thrust[1])
-        self.thrust = self.other = None
+        pair = (self.target[1], self.thrust[1])
+        self.thrust = self.target = None
         return pair
 
 

@@ -134,10 +134,11 @@ class MavlinkOutput:
             self.level = level
             self._subscribe(level)
             log.info(f'MAVLink setpoints at the controller\'s level: {level}')
-        elif level != self.level:
+        elif level != self.level:  # the same level again: a restarted controller, welcome
             self.levels_refused += 1
-            log.error(f'refused output level {level!r}: the setpoints stay '
-                      f'{self.level or "off (not one of " + ", ".join(OUTPUT_LEVELS) + ")"}')
+            why = (f'not one of {", ".join(OUTPUT_LEVELS)}' if level not in OUTPUT_LEVELS
+                   else f'the setpoints stay at {self.level} while this node runs')
+            log.error(f'refused output level {level!r}: {why}')
 
     def _subscribe(self, level: str) -> None:
         cfg, sub = self.cfg, self.node.create_subscription
