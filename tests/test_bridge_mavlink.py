@@ -305,6 +305,10 @@ def test_a_replayed_file_of_another_body_and_epoch_goes_out_on_the_link_clock(tm
 VOLTAGES = [3.0, 4.0, 5.0, 6.0]
 TORQUE = (0.2, -0.3, 0.05)  # N·m about body x, y, z (FLU)
 BODY_RATES = (0.1, 0.2, -0.3)  # rad/s, FLU
+#: Step 30 of each level's stream is hostile: why the link drops it.
+HOSTILE = {'voltages': 'voltages: malformed motor command',
+           'thrust_torques': 'thrust_torques: not finite',
+           'rates_thrust': 'rates_thrust: body rate beyond 34.9 rad/s'}
 
 
 def expected_frame(level: str) -> tuple[str, dict]:
@@ -327,7 +331,8 @@ def test_the_bridge_sends_the_level_the_controller_announces(tmp_path, env, monk
                                                               level):
     """The controller announces its level (latched) and publishes that level's topics; the
     autopilot gets that level's message, type_mask and values, and nothing of another level;
-    a second announcement of another level is refused and reported."""
+    one hostile setpoint is dropped and counted, the genuine stream taken again at once; a
+    second announcement of another level is refused and reported."""
     key = tmp_path / 'link.key'
     key.write_bytes(os.urandom(32))
     peer, url = start_peer(key)
@@ -347,8 +352,10 @@ def test_the_bridge_sends_the_level_the_controller_announces(tmp_path, env, monk
             assert frame[name] == pytest.approx(value, abs=F32), name
     last = statuses[-1]
     assert last['output_level'] == level and int(last['setpoints_sent']) == len(frames)
-    assert int(last['levels_refused']) == 1 and int(last['setpoints_rejected']) == 0
+    assert int(last['levels_refused']) == 1 and int(last['setpoints_rejected']) == 1
+    assert last['last_rejection'] == HOSTILE[level]
     assert "refused output level 'attitude_thrust'" in err
+    assert any('no output level from the controller yet' in s['message'] for s in statuses)
 
 
 def _fly_level(node: Node, executor: SingleThreadedExecutor, bridge: subprocess.Popen,
@@ -357,8 +364,12 @@ def _fly_level(node: Node, executor: SingleThreadedExecutor, bridge: subprocess.
     way; (the link's diagnostics, the bridge's stderr, the peer's result)."""
     statuses: list[dict] = []
     node.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: statuses.extend(
-        {kv.key: kv.value for kv in s.values} for s in msg.status
+        {'message': s.message, **{kv.key: kv.value for kv in s.values}} for s in msg.status
         if s.name == f'{BRIDGE}: mavlink'), RELIABLE)
+    deadline = time.monotonic() + 60.0  # only a bound for a bridge that never reports
+    while not statuses:  # before the level: the bridge says it waits for one
+        assert bridge.poll() is None and time.monotonic() < deadline, bridge.communicate()
+        executor.spin_once(timeout_sec=0.05)
     announcer = announce(node, level)
     frame = load_airframe('paper_table1')
     p = frame.propulsion
@@ -375,7 +386,6 @@ def _fly_level(node: Node, executor: SingleThreadedExecutor, bridge: subprocess.
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.005)
 
-    deadline = time.monotonic() + 60.0  # only a bound for a bridge that never subscribes
     while min(pubs[n].get_subscription_count() for n in needed) == 0:
         assert bridge.poll() is None, bridge.communicate()
         assert time.monotonic() < deadline, f'the bridge did not subscribe to {needed} in 60 s'
@@ -383,19 +393,25 @@ def _fly_level(node: Node, executor: SingleThreadedExecutor, bridge: subprocess.
     assert all(pubs[n].get_subscription_count() == 0 for n in pubs if n not in needed)
     spin(0.3)
     for k in range(100):
-        stamp = m.to_time(1000.0 + 0.01 * k)
+        stamp, hostile = m.to_time(1000.0 + 0.01 * k), k == 30
         if level == 'voltages':
             motor = m.motor_msg(1000.0 + 0.01 * k, VOLTAGES, [0.0] * 4)
+            if hostile:
+                motor.name[0] = 'rotor_0'
             pubs['motor'].publish(motor)
         else:
             wrench = WrenchStamped()
             wrench.header.stamp, wrench.wrench.force.z = stamp, 0.5 * f_max
             t = wrench.wrench.torque
             t.x, t.y, t.z = TORQUE
+            if hostile and level == 'thrust_torques':
+                t.y = math.nan
             if level == 'rates_thrust':  # before its thrust: paired by stamp
                 rates = Vector3Stamped()
                 rates.header.stamp = stamp
                 rates.vector.x, rates.vector.y, rates.vector.z = BODY_RATES
+                if hostile:
+                    rates.vector.z = 100.0
                 pubs['rates'].publish(rates)
             pubs['wrench'].publish(wrench)
         if k == 50:

@@ -193,6 +193,8 @@ class MavlinkOutput:
                      'setpoints_rejected'):
             if getattr(c, name) != getattr(before, name):
                 problems.append(f'{name} {getattr(c, name) - getattr(before, name)}')
+        if self.cfg.setpoints and self.level is None:
+            problems.append('no output level from the controller yet')
         if self.levels_refused != self._refused_reported:
             problems.append(f'levels_refused {self.levels_refused - self._refused_reported}')
         self._reported, self._refused_reported = LinkCounters(**c.as_dict()), self.levels_refused
