@@ -119,6 +119,7 @@ def test_missing_signing_key_names_the_file(tmp_path):
     ({'forward': 'att_pos_mocap'}, 'forward: must be one of vision_position_estimate'),
     ({'mode_request': 'stabilize'}, 'mode_request: must be one of none, px4_offboard'),
     ({'system_id': 0}, r'system_id: must be in \[1, 255\]'),
+    ({'motor_group': 4}, r'motor_group: must be in \[0, 3\]'),
 ])
 def test_config_errors_name_the_key(data, message):
     with pytest.raises(ConfigError, match=message):
