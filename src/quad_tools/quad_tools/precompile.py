@@ -92,7 +92,7 @@ def bridge() -> None:
     receiver, conditioner = ViconReceiver(UdpConfig(stamp='frame')), PoseConditioner()
     for frame in range(1, STEPS + 1):
         obj = object_of('quad', np.array([0.1 * frame, 0.0, 1.0]), np.array([1.0, 0, 0, 0]))
-        got = receiver.receive(encode(frame, [obj]), '127.0.0.1')
+        got = receiver.receive(encode(frame, [obj]), '127.0.0.1', frame * 10_000_000)
         for pose in got.poses:
             conditioner.condition(frame * 0.01, pose.position, pose.quaternion, frame * 0.01)
     with tempfile.TemporaryDirectory() as tmp:
