@@ -14,11 +14,12 @@ corrected mixer of eq. (2) turns the lifts into (F, τ1, τ2, τ3).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit, prange
 
+from quad_core.config import spec
 from quad_core.jit import serial_and_parallel
 from quad_core.rotation import euler_from_quat, euler_rates_from_body, quat_from_euler
 from quad_core.types import VehicleState
@@ -187,6 +188,19 @@ def _observe(x: np.ndarray, model: int, pos: np.ndarray, vel: np.ndarray, euler:
 _observe_serial, _observe_parallel = serial_and_parallel(_observe)
 
 
+@dataclass(frozen=True)
+class PropulsionFault:
+    """From ``t_s`` on, the propulsion as it is then (the healthy airframe's, changed by this
+    fault alone): each rotor's lift and drag torque as a fraction of a healthy one's (a worn
+    motor, a chipped propeller), and the highest voltage the battery still gives."""
+
+    t_s: float = spec(low=0.0, high=1e5, unit='s')
+    rotor_efficiency: tuple[float, ...] = spec((1.0, 1.0, 1.0, 1.0), low=0.0, high=1.0,
+                                               length=4)
+    #: None: the airframe's ``voltage_max_v``.
+    voltage_max_v: float | None = spec(None, low=0.0, high=1000.0, unit='V')
+
+
 @dataclass
 class Plant:
     """A batch of N vehicles with their own true parameters, sharing one disturbance schedule."""
@@ -201,6 +215,14 @@ class Plant:
     step_s: float = 1e-3
     #: Whether the vehicle rests on z = 0.
     ground_contact: bool = True
+    #: Propulsion faults, applied to ``params`` at their times.
+    faults: tuple[PropulsionFault, ...] = ()
+    _healthy: np.ndarray = field(init=False, repr=False)
+    _pending: list[PropulsionFault] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._healthy = self.params.copy()
+        self._pending = sorted(self.faults, key=lambda f: f.t_s)
 
     def initial_state(self, position: np.ndarray, velocity: np.ndarray | None = None,
                       yaw: float = 0.0, hovering: bool = False) -> np.ndarray:
@@ -219,7 +241,25 @@ class Plant:
         return x
 
     def advance(self, x: np.ndarray, voltage: np.ndarray, t: float, steps: int) -> None:
-        """Integrate ``steps`` RK4 steps from time t, in place, holding the motor voltages."""
+        """Integrate ``steps`` RK4 steps from time t, in place, holding the motor voltages; a
+        propulsion fault takes effect at the first step from its time on."""
+        while self._pending and steps > 0:
+            due = max(0, math.ceil((self._pending[0].t_s - t) / self.step_s - 1e-6))
+            if due >= steps:
+                break
+            self._integrate(x, voltage, t, due)
+            t, steps = t + due * self.step_s, steps - due
+            self._apply(self._pending.pop(0))
+        self._integrate(x, voltage, t, steps)
+
+    def _apply(self, fault: PropulsionFault) -> None:
+        self.params[:] = self._healthy
+        for rotor, efficiency in enumerate(fault.rotor_efficiency):
+            self.params[:, prm.MIXER + rotor:prm.MIXER + 16:4] *= efficiency  # its mixer column
+        if fault.voltage_max_v is not None:
+            self.params[:, prm.VMAX] = fault.voltage_max_v
+
+    def _integrate(self, x: np.ndarray, voltage: np.ndarray, t: float, steps: int) -> None:
         run = _advance_parallel if x.shape[0] >= PARALLEL_FROM else _advance_serial
         run(x, np.ascontiguousarray(voltage, dtype=float), self.params, self.disturbances, t,
             self.step_s, steps, MODELS[self.model], self.ground_contact)

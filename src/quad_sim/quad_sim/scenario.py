@@ -8,6 +8,7 @@ from quad_core.airframe import Airframe
 from quad_core.config import spec
 from quad_core.scenario import ScenarioBase
 from quad_sim.disturbance import Disturbance
+from quad_sim.plant import PropulsionFault
 from quad_sim.sensors import Sensing
 
 _FACTOR = {'low': 0.1, 'high': 10.0}
@@ -38,6 +39,8 @@ class SimScenario(ScenarioBase):
     ground_contact: bool = spec(True)
     disturbances: tuple[Disturbance, ...] = spec(())
     true_params: TrueParams = spec(TrueParams())
+    #: Injected propulsion faults: a weak rotor, a sagging battery (``./quad faults``).
+    propulsion_faults: tuple[PropulsionFault, ...] = spec(())
     #: What the controller sees: the true state ('ideal'), or the estimate from the IMU and
     #: mocap models ('realistic').
     sensing: Sensing = spec(Sensing())

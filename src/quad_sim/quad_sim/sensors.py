@@ -82,6 +82,47 @@ class MocapConfig:
     dropouts: tuple[MocapDropout, ...] = spec(())
 
 
+#: Offsets a fault may add; ±1e300 is a finite lie too.
+_LIE = {'low': -1e300, 'high': 1e300}
+
+
+@dataclass(frozen=True)
+class SensorFault:
+    """A fault of one sensor on the samples captured in [start_s, start_s + duration_s):
+    ``offset`` adds to them (an IMU spike or a gyro bias step, a mocap jump or a pose stamped
+    ahead), ``freeze`` repeats, bit for bit, the first sample in the window (a stuck IMU, a
+    mocap that repeats its last frame). Faults of one sensor that overlap add up."""
+
+    sensor: str = spec(choices=('imu', 'mocap'))
+    start_s: float = spec(low=0.0, high=1e5, unit='s')
+    duration_s: float = spec(low=0.0, low_open=True, high=1e5, unit='s')
+    kind: str = spec('offset', choices=('offset', 'freeze'))
+    gyro_rad_s: tuple[float, ...] = spec((0.0, 0.0, 0.0), length=3, unit='rad/s', **_LIE)
+    accel_m_s2: tuple[float, ...] = spec((0.0, 0.0, 0.0), length=3, unit='m/s²', **_LIE)
+    position_m: tuple[float, ...] = spec((0.0, 0.0, 0.0), length=3, unit='m', **_LIE)
+    #: Added to the pose's capture stamp, s.
+    stamp_s: float = spec(0.0, unit='s', **_LIE)
+
+    def __post_init__(self) -> None:
+        own = ('gyro_rad_s', 'accel_m_s2') if self.sensor == 'imu' else ('position_m', 'stamp_s')
+        for name in ('gyro_rad_s', 'accel_m_s2', 'position_m', 'stamp_s'):
+            value = np.asarray(getattr(self, name))
+            if value.any() and (self.kind == 'freeze' or name not in own):
+                raise ValueError(f'{name}: an offset of the {self.sensor} '
+                                 f'{"freeze" if self.kind == "freeze" else "fault"} must be 0, '
+                                 f'got {getattr(self, name)}')
+
+    def active(self, t: float) -> bool:
+        """Whether a sample captured at t is faulty."""
+        return self.start_s - TIME_EPS <= t < self.start_s + self.duration_s - TIME_EPS
+
+    def offsets(self) -> tuple[np.ndarray, np.ndarray]:
+        """What it adds to an IMU sample (gyro, accel) or a pose (position, quaternion)."""
+        if self.sensor == 'imu':
+            return np.asarray(self.gyro_rad_s), np.asarray(self.accel_m_s2)
+        return np.asarray(self.position_m), np.zeros(4)
+
+
 @dataclass(frozen=True)
 class Sensing:
     """What the controller sees: the true state ('ideal') or estimated from sensors."""
@@ -92,6 +133,8 @@ class Sensing:
     imu: ImuConfig = spec(ImuConfig())
     mocap: MocapConfig = spec(MocapConfig())
     seed: int = spec(0, low=0, high=2**63 - 1)
+    #: Injected sensor faults (the fault matrix, ``./quad faults``).
+    faults: tuple[SensorFault, ...] = spec(())
 
 
 # --- samples -------------------------------------------------------------------------------------
@@ -310,6 +353,8 @@ class SensorSuite:
         self._last_imu_t = t0
         self._imu_queue: deque[tuple[float, ImuSample]] = deque()
         self._queue: deque[MocapSample] = deque()
+        #: Per freeze fault (by index): the values it holds.
+        self._held: dict[int, tuple[np.ndarray, ...]] = {}
 
     def _draw(self, rng: np.random.Generator, std: float, size: int = 3) -> np.ndarray:
         """Normal draws for the whole batch, kept for this suite's rows."""
@@ -350,7 +395,25 @@ class SensorSuite:
                  z[:, 6:9], cfg.gyro_noise_rad_s)
         _corrupt(accel, self.accel_bias, z[:, 3:6], cfg.accel_bias_walk_m_s3 * root_dt,
                  z[:, 9:12], cfg.accel_noise_m_s2)
+        self._inject('imu', t, (gyro, accel))
         return ImuSample(t, gyro, accel)
+
+    def _inject(self, sensor: str, t: float, values: tuple[np.ndarray, ...]) -> float:
+        """Apply the sensor's faults active at t to a sample's values, in place; the offset
+        they add to its stamp."""
+        shift = 0.0
+        for i, fault in enumerate(self.sensing.faults):
+            if fault.sensor != sensor or not fault.active(t):
+                continue
+            if fault.kind == 'freeze':
+                held = self._held.setdefault(i, tuple(v.copy() for v in values))
+                for value, old in zip(values, held):
+                    value[:] = old
+                continue
+            for value, offset in zip(values, fault.offsets()):
+                value += offset
+            shift += fault.stamp_s
+        return shift
 
     def _capture(self, t: float, x: np.ndarray) -> None:
         cfg = self.sensing.mocap
@@ -362,4 +425,6 @@ class SensorSuite:
         lost |= any(d.start_s - TIME_EPS <= t < d.start_s + d.duration_s - TIME_EPS
                     for d in cfg.dropouts)
         if not lost.all():
-            self._queue.append(MocapSample(t, t + cfg.latency_s, position, quaternion, ~lost))
+            shift = self._inject('mocap', t, (position, quaternion))
+            self._queue.append(MocapSample(t + shift, t + cfg.latency_s, position, quaternion,
+                                           ~lost))

@@ -79,7 +79,7 @@ def build(sc: SimScenario, cfg: SimParams) -> tuple[Plant, np.ndarray, SensorSui
     """The plant, its initial state and the sensors of a flight, as the node flies them."""
     true = sc.true_params.apply(load_airframe(sc.airframe))
     plant = Plant(sc.plant, params.pack([true]), schedule(sc.disturbances), sc.plant_step_s,
-                  sc.ground_contact)
+                  sc.ground_contact, sc.propulsion_faults)
     x = plant.initial_state(np.asarray(cfg.start_position), np.asarray(cfg.start_velocity),
                             cfg.start_yaw_rad, cfg.start_hovering)
     return plant, x, SensorSuite(sc.sensing, plant, sc.control_rate_hz)

@@ -1,5 +1,5 @@
 """``./quad`` subcommands: ``sim`` (headless), ``fly`` and ``demo`` (the node suite), ``eval``,
-``replay``, ``bag``, ``compare`` and ``campaign``."""
+``replay``, ``bag``, ``compare``, ``campaign`` and ``faults``."""
 
 from __future__ import annotations
 
@@ -14,7 +14,16 @@ import numpy as np
 from quad_core.config import ConfigError, resolve
 from quad_core.scenario import load_sections
 from quad_smc.scenario import SmcScenario
-from quad_tools import campaign_report, compare, evaluate, plots, replay, report, sampling
+from quad_tools import (
+    campaign_report,
+    compare,
+    evaluate,
+    faults,
+    plots,
+    replay,
+    report,
+    sampling,
+)
 from quad_tools.bag.cli import main_bag
 from quad_tools.fly import fly
 from quad_tools.runner import prepare_file, simulate
@@ -144,6 +153,13 @@ def _parser() -> argparse.ArgumentParser:
                       help='step on the wall clock instead of in lockstep with the controller')
     replay.add_arguments(sub.add_parser('replay', help="a recorded flight's pose and IMU into a "
                                                       'fresh controller; commands compared'))
+    faults_ = sub.add_parser('faults', help='the fault-injection matrix: faults.md and '
+                                             'faults.json, a verdict per fault')
+    faults_.add_argument('--out', type=Path, default=faults.DEFAULT_OUT,
+                         help=f'output folder (replaced; default {faults.DEFAULT_OUT})')
+    faults_.add_argument('--suite', action='store_true',
+                         help='also fly the rows that kill a node, through the node suite')
+    faults_.add_argument('--matrix', help='the matrix file (default config/faults.yaml)')
     demo = sub.add_parser('demo', help='the README demo: config/scenarios/demo.yaml flown by '
                                        'the node suite')
     demo.add_argument('--out', type=Path, default=Path('runs/demo'))
@@ -155,7 +171,8 @@ def output_marker(args: argparse.Namespace) -> str | None:
     folder that runs are added to, as ``campaign --rerun`` does)."""
     if args.command == 'campaign':
         return None if args.rerun is not None else 'summary.json'
-    return {'replay': 'replay.json', 'compare': 'compare.json'}.get(args.command, 'report.json')
+    return {'replay': 'replay.json', 'compare': 'compare.json',
+            'faults': 'faults.json'}.get(args.command, 'report.json')
 
 
 def preflight(args: argparse.Namespace) -> None:
@@ -200,6 +217,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return compare.main_compare(args)
     if args.command == 'campaign':
         return campaign_report.main_campaign(args, progress_printer)
+    if args.command == 'faults':
+        return faults.main_faults(args.out, args.suite, args.matrix)
     try:
         if args.command in ('fly', 'demo'):
             result = run_fly(args.scenario, args.out, not getattr(args, 'realtime', False))

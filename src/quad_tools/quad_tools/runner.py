@@ -30,12 +30,15 @@ from quad_sim import params
 from quad_sim import params as prm
 from quad_sim.disturbance import schedule
 from quad_sim.plant import ROTOR, Plant
-from quad_sim.sensors import TIME_EPS, SensorSuite
+from quad_sim.sensors import TIME_EPS, MocapSample, SensorSuite
 from quad_smc.flight import FlightConfig, Mission, Transition
 from quad_smc.onboard import Law, Onboard, Step, build_law
 from quad_smc.trajectory import Trajectory
 from quad_tools.metrics import BatchMetrics
 from quad_tools.scenario import Scenario, load_scenario
+
+#: What carries a mocap frame from the sensors to the estimator: the frame delivered, or None.
+Link = Callable[[MocapSample], MocapSample | None]
 
 
 @dataclass
@@ -151,8 +154,8 @@ def onboard_for(setup: Setup, n: int) -> Onboard:
 
 def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
              progress: Callable[[float], None] | None = None,
-             sensor_rows: tuple[np.ndarray, int] | None = None
-             ) -> tuple[BatchMetrics, Recording | None]:
+             sensor_rows: tuple[np.ndarray, int] | None = None,
+             link: Link | None = None) -> tuple[BatchMetrics, Recording | None]:
     """Fly ``len(airframes)`` vehicles (their true parameters) through the scenario.
 
     Each vehicle flies the onboard stack (:class:`quad_smc.onboard.Onboard`): with ideal
@@ -161,11 +164,12 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
     samples a stall delivers together), as ``smc_node`` does with ``trigger: sample``. The
     motors hold the last command in between. Metrics and the recording are of the true state
     at the control steps. ``sensor_rows`` (rows, batch size) replays the sensor noise those
-    rows had in a batch.
+    rows had in a batch. ``link`` carries each mocap frame to the estimator (default: as it
+    is; the fault matrix sends it through the bridge's Vicon receiver and conditioner).
     """
     sc = setup.scenario
     plant = Plant(sc.plant, params.pack(airframes), schedule(sc.disturbances), sc.plant_step_s,
-                  sc.ground_contact)
+                  sc.ground_contact, sc.propulsion_faults)
     x = _initial_state(setup, plant)
     n = len(airframes)
     onboard = onboard_for(setup, n)
@@ -191,7 +195,7 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
                     break
                 plant.advance(x, voltage, tick * h, sensed - tick)
                 tick = sensed
-                step = _sensed(onboard, sensors, tick * h, x) or step
+                step = _sensed(onboard, sensors, tick * h, x, link) or step
                 if step is not None:  # the newest command, held until the next
                     voltage = step.command['voltage']
             plant.advance(x, voltage, tick * h, k * every - tick)
@@ -201,7 +205,7 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
                 onboard.on_truth(t, truth)
                 step = onboard.step(t)
             else:
-                step = _sensed(onboard, sensors, t, x) or step
+                step = _sensed(onboard, sensors, t, x, link) or step
                 stale += onboard.estimator.stale
             if step is not None:
                 voltage = step.command['voltage']
@@ -218,13 +222,16 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
     return metrics, rec.finish(onboard, stale, period)
 
 
-def _sensed(onboard: Onboard, sensors: SensorSuite, t: float, x: np.ndarray) -> Step | None:
+def _sensed(onboard: Onboard, sensors: SensorSuite, t: float, x: np.ndarray,
+            link: Link | None) -> Step | None:
     """Feed the samples delivered at t to the estimator, IMU first as the node does; the step
     at the newest IMU stamp if any arrived."""
     readings = sensors.step(t, x)
     for s in readings.imu:
         onboard.on_imu(s.t, s.gyro, s.accel)
     for frame in readings.mocap:
+        if link is not None and (frame := link(frame)) is None:
+            continue
         onboard.on_pose(frame.stamp, frame.position, frame.quaternion, frame.valid)
     return onboard.step(readings.imu[-1].t) if readings.imu else None
 
