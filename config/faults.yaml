@@ -122,7 +122,17 @@ rows:
     faults:
       propulsion_faults: [{t_s: 2.0, voltage_max_v: 10.0}]
     must: {stays_in_mission: true, max_error_m: 0.1}
-  # --- processes (--suite only) ----------------------------------------------------------------
+  # --- the node suite (--suite only) ----------------------------------------------------------
+  - name: garbage flood (UDP)
+    injects: real datagrams of random bytes to the bridge node, 20 per 10 ms for 1 s from 2 s, from the simulator's address
+    udp: true
+    link: {kind: garbage, start_s: 2.0, duration_s: 1.0, per_frame: 20}
+    must: {outcome: completed, max_error_m: 0.1, every_pose_relayed: true}
+  - name: refused sender (UDP)
+    injects: real spoofed frames (numbered 2^31, 1 m off) to the bridge node from 127.0.0.2, not on udp.allow, 10 per 10 ms for 1 s from 2 s
+    udp: true
+    link: {kind: refused, start_s: 2.0, duration_s: 1.0, per_frame: 10}
+    must: {outcome: completed, max_error_m: 0.1, every_pose_relayed: true}
   - name: controller killed
     injects: quad_smc killed (SIGKILL) at 30 % of the flight
     kill: quad_smc
@@ -130,4 +140,4 @@ rows:
   - name: recorder killed
     injects: the recorder killed (SIGKILL) at 30 % of the flight
     kill: recorder
-    must: {outcome: recorder lost, bag_read: true}
+    must: {outcome: recorder lost, bag_repaired: true, bag_read: true}

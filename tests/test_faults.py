@@ -20,7 +20,7 @@ from quad_tools.runner import prepare
 from quad_tools.scenario import load_scenario
 
 MATRIX, SOURCE = faults.load_matrix()
-HEADLESS = [r.name for r in MATRIX.rows if r.kill is None]
+HEADLESS = [r.name for r in MATRIX.rows if not r.suite]
 #: Rows that fail today, each for a reason found by the matrix; strict, so a fix turns them red
 #: until the mark goes.
 KNOWN = {
@@ -55,7 +55,8 @@ def test_the_matrix_covers_the_faults_asked_for():
                   '100 m jump', '1e300 m pose', 'bad first pose', 'Vicon restart',
                   'garbage flood', 'body-name flood', 'refused sender', 'IMU spike',
                   'stuck IMU', 'gyro bias step', 'one motor at 70 %', 'battery sag to 10 V',
-                  'controller killed', 'recorder killed'):
+                  'garbage flood (UDP)', 'refused sender (UDP)', 'controller killed',
+                  'recorder killed'):
         assert asked in names
 
 

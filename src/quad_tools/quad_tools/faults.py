@@ -22,9 +22,11 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 import math
 import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -34,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from quad_core import config
 from quad_core.config import ConfigError, spec
@@ -43,7 +46,8 @@ from quad_mocap_bridge.conditioning import ConditionerConfig, PoseConditioner
 from quad_mocap_bridge.vicon_receiver import UdpConfig, ViconReceiver
 from quad_sim.sensors import TIME_EPS, MocapSample
 from quad_smc.flight import MISSION, FlightConfig
-from quad_tools import report
+from quad_tools import evaluate, report
+from quad_tools.fly import fly
 from quad_tools.runner import Recording, prepare, simulate
 from quad_tools.scenario import Scenario
 
@@ -51,6 +55,8 @@ from quad_tools.scenario import Scenario
 DEFAULT_OUT = Path('runs/faults')
 #: The bridge's body and the genuine sender's address; a refused sender's.
 BODY, SENDER, STRANGER = 'quad', '127.0.0.1', '10.0.0.66'
+#: A refused sender on loopback (all of 127/8 is this host), for the node suite.
+LOCAL_STRANGER = '127.0.0.2'
 #: Objects of one Vicon datagram at most (a 1024-byte block of 75-byte items).
 MAX_OBJECTS = 13
 
@@ -108,8 +114,12 @@ class Criteria:
     pose_back_within: int | None = spec(None, low=1, high=1000)
     #: --suite: ``flight.outcome`` starts with this.
     outcome: str | None = spec(None)
-    #: --suite: the bag was repaired and read back (evaluated).
+    #: --suite: the bag reads back (it is evaluated).
     bag_read: bool = spec(False)
+    #: --suite: the bag was repaired first (its recorder died).
+    bag_repaired: bool = spec(False)
+    #: --suite, over UDP: the bridge relayed every pose the simulator sent.
+    every_pose_relayed: bool = spec(False)
 
 
 @dataclass(frozen=True)
@@ -125,7 +135,20 @@ class Row:
     link: LinkFault | None = spec(None)
     #: --suite only: the node killed mid-flight.
     kill: str | None = spec(None, choices=('quad_smc', 'recorder'))
+    #: --suite only: ``link``'s datagrams (garbage, refused) sent over UDP to the bridge node
+    #: while the simulator streams its mocap to it, ``per_frame`` per 10 ms of wall time for
+    #: ``duration_s`` wall seconds from when the simulator is ``start_s`` into the flight.
+    udp: bool = spec(False)
     must: Criteria = spec(Criteria())
+
+    def __post_init__(self) -> None:
+        if self.udp and (self.link is None or self.link.kind not in ('garbage', 'refused')):
+            raise ValueError('udp: needs a link of kind garbage or refused')
+
+    @property
+    def suite(self) -> bool:
+        """Whether the row flies the node suite (--suite only)."""
+        return self.kill is not None or self.udp
 
 
 @dataclass(frozen=True)
@@ -409,17 +432,42 @@ def fly_row(matrix: Matrix, row: Row, source: str) -> Result:
 
 # --- the node suite (--suite) ---------------------------------------------------------------------
 
-def _kill_when(out: Path, node: str, fraction: float, done: threading.Event) -> None:
-    """SIGKILL ``node`` of the flight in ``out`` once the simulator has logged ``fraction`` of
-    it (the node found by its params file, which names this flight's folder)."""
-    log, mark = out / 'logs' / 'quad_sim.log', f'progress: {round(fraction * 100)} %'
-    params = f'{out.absolute()}/params/{node}.yaml'
+def _when_flown(out: Path, fraction: float, done: threading.Event) -> bool:
+    """Wait until the simulator of the flight in ``out`` has logged ``fraction`` of it (to
+    10 %); False if the flight ended first."""
+    log, mark = out / 'logs' / 'quad_sim.log', f'progress: {round(fraction * 10) * 10} %'
     while not done.is_set():
         if log.exists() and mark in log.read_text(errors='replace'):
-            for pid in _pids_with(params):
-                os.kill(pid, signal.SIGKILL)
-            return
-        done.wait(0.1)
+            return True
+        done.wait(0.05)
+    return False
+
+
+def _kill(out: Path, node: str, fraction: float, done: threading.Event) -> None:
+    """SIGKILL ``node`` of the flight in ``out`` at ``fraction`` of it (the node found by its
+    params file, which names this flight's folder)."""
+    if _when_flown(out, fraction, done):
+        for pid in _pids_with(f'{out.absolute()}/params/{node}.yaml'):
+            os.kill(pid, signal.SIGKILL)
+
+
+def _flood(out: Path, fault: LinkFault, port: int, duration_s: float, done: threading.Event,
+           sent: list[int]) -> None:
+    """Send ``fault``'s datagrams to the bridge on ``port`` (see :attr:`Row.udp`), counting
+    them in ``sent``."""
+    if not _when_flown(out, fault.start_s / duration_s, done):
+        return
+    rng = np.random.default_rng(0)
+    spoof = encode(2**31, [object_of(BODY, np.ones(3), np.array([1.0, 0.0, 0.0, 0.0]))])
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind((SENDER if fault.kind == 'garbage' else LOCAL_STRANGER, 0))
+        end = time.monotonic() + fault.duration_s
+        while time.monotonic() < end and not done.is_set():
+            for _ in range(fault.per_frame):
+                sock.sendto(rng.bytes(int(rng.integers(0, 1100))) if fault.kind == 'garbage'
+                            else spoof, (SENDER, port))
+                sent[0] += 1
+            done.wait(0.01)
 
 
 def _pids_with(argument: str) -> list[int]:
@@ -437,49 +485,94 @@ def _pids_with(argument: str) -> list[int]:
     return found
 
 
-def fly_suite_row(matrix: Matrix, row: Row, source: str, out: Path) -> Result:
-    """One row through the node suite: the base flight, ``row.kill`` killed mid-flight."""
-    from quad_tools import evaluate
-    from quad_tools.fly import fly
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind((SENDER, 0))
+        return sock.getsockname()[1]
 
+
+def fly_suite_row(matrix: Matrix, row: Row, source: str, out: Path) -> Result:
+    """One row through the node suite (lockstep), its bag evaluated as ``./quad fly`` does:
+    the base flight with ``row.kill`` killed mid-flight, or over UDP with ``row.link``'s
+    datagrams sent to the bridge."""
     start = time.monotonic()
-    scenario = scenario_of(matrix, row, source)
+    data = merged(matrix.scenario, row.faults or {})
+    port = free_port() if row.udp else 0
+    if row.udp:
+        data = merged(data, {'nodes': {'quad_sim': {'mocap_udp_port': port}}})
+    scenario = config.parse(Scenario, data, f'{source}: rows: {row.name}')
     folder = out / 'suite' / row.name.replace(' ', '_')
     folder.mkdir(parents=True)
     path = folder / 'scenario.yaml'
-    import yaml
-    path.write_text(yaml.safe_dump(merged(matrix.scenario, row.faults or {})))
-    done = threading.Event()
-    killer = threading.Thread(target=_kill_when, args=(folder, row.kill, matrix.kill_at, done),
-                              daemon=True)
-    killer.start()
+    path.write_text(yaml.safe_dump(data))
+    done, sent = threading.Event(), [0]
+    job = (_kill, (folder, row.kill, matrix.kill_at, done)) if row.kill else \
+        (_flood, (folder, row.link, port, scenario.duration_s, done, sent))
+    worker = threading.Thread(target=job[0], args=job[1], daemon=True)
+    worker.start()
     try:
         flight = fly(scenario, path, folder)
     finally:
         done.set()
-        killer.join()
+        worker.join()
+    checks = _judge_flight(row.must, flight, folder, path, scenario)
+    if row.udp:
+        checks.insert(1, Check('datagrams sent', f'{sent[0]} sent', sent[0] > 0))
+    others = {n: c for n, c in flight.exit_codes.items() if n != row.kill}
+    checks.append(Check('the other nodes stop cleanly', f'exit codes {others}',
+                        all(c == 0 or (n == 'quad_sim' and c == 3) for n, c in others.items())))
+    measured = {'outcome': flight.outcome, 'exit_codes': flight.exit_codes,
+                'bag_repair': flight.bag_repair, 'bridge_log': _bridge_counts(folder)}
+    return Result(row.name, row.injects, checks, measured, time.monotonic() - start)
+
+
+def _judge_flight(must: Criteria, flight: Any, folder: Path, path: Path,
+                  scenario: Scenario) -> list[Check]:
+    """The asked criteria a node-suite flight can be judged on, from its outcome and bag."""
     checks: list[Check] = []
-    measured: dict[str, Any] = {'outcome': flight.outcome, 'exit_codes': flight.exit_codes,
-                                'bag_repair': flight.bag_repair}
-    if row.must.outcome is not None:
-        checks.append(Check(f'outcome: {row.must.outcome} …', flight.outcome,
-                            flight.outcome.startswith(row.must.outcome)))
+    if must.outcome is not None:
+        checks.append(Check(f'outcome: {must.outcome}', flight.outcome,
+                            flight.outcome.startswith(must.outcome)))
     try:
         ev = evaluate.evaluate_bag(folder / 'bag', str(path))
-        read = f"bag read: {ev.report.get('samples', 'evaluated')}"
-        voltage = ev.recording.voltage if hasattr(ev, 'recording') else None
     except evaluate.EvalError as exc:
-        ev, read, voltage = None, f'bag unreadable: {exc}', None
-    if row.must.bag_read:
-        repaired = 'repaired, ' if flight.bag_repair else ''
-        checks.append(Check('bag repaired and read', repaired + read, ev is not None))
-    if voltage is not None:
+        ev, read = None, f'bag unreadable: {exc}'
+    else:
+        read = f'bag read: {len(ev.recording.t)} control steps'
         checks.insert(0, command_check(ev.recording,
                                        prepare(scenario).nominal.propulsion.voltage_max_v))
-    crashed = {n: c for n, c in flight.exit_codes.items() if n != row.kill and c not in (0, 3)}
-    checks.append(Check('no other node crashed', f'exit codes {flight.exit_codes}',
-                        not crashed))
-    return Result(row.name, row.injects, checks, measured, time.monotonic() - start)
+    if must.bag_repaired:
+        kept = next((ln.split(' (log time')[0] for ln in flight.bag_repair or () if 'kept' in ln),
+                    'not repaired')
+        checks.append(Check('bag repaired', kept, bool(flight.bag_repair)))
+    if must.bag_read:
+        checks.append(Check('bag read', read, ev is not None))
+    if must.max_error_m is not None:
+        error = float(np.nanmax(ev.recording.error)) if ev is not None else math.inf
+        checks.append(Check(f'error ≤ {must.max_error_m:g} m', f'max error {error:.3f} m',
+                            error <= must.max_error_m))
+    if must.every_pose_relayed:
+        logs = folder / 'logs'
+        sent = _lines(logs / 'quad_sim.log', 'udp: ')
+        sent_n = int(sent[-1].split('udp: ', 1)[1].split()[0]) if sent else None
+        told = _lines(logs / 'quad_mocap_bridge.log', 'sent: {')
+        relayed = json.loads(told[-1].split('sent: ', 1)[1].split('; numba')[0]).get(
+            f'/vrpn_mocap/{BODY}/pose') if told else None
+        checks.append(Check('every genuine pose relayed', f'{relayed} of {sent_n} relayed',
+                            sent_n is not None and relayed == sent_n))
+    return checks
+
+
+def _lines(log: Path, having: str) -> list[str]:
+    """A node's log lines that have ``having``."""
+    text = log.read_text(errors='replace') if log.exists() else ''
+    return [ln for ln in text.splitlines() if having in ln]
+
+
+def _bridge_counts(folder: Path) -> str:
+    """The bridge's last 'udp: dropped' warning (its counters), if any."""
+    lines = _lines(folder / 'logs' / 'quad_mocap_bridge.log', 'udp: dropped')
+    return lines[-1].split(']: ', 1)[-1] if lines else ''
 
 
 # --- the matrix -----------------------------------------------------------------------------------
@@ -487,10 +580,10 @@ def fly_suite_row(matrix: Matrix, row: Row, source: str, out: Path) -> Result:
 def run_matrix(matrix: Matrix, source: str, out: Path, suite: bool = False,
                progress: Callable[[str], None] | None = None) -> list[Result]:
     """Fly every headless row (with ``suite``, the node-suite rows too), in order."""
-    rows = [r for r in matrix.rows if r.kill is None or suite]
+    rows = [r for r in matrix.rows if suite or not r.suite]
     results = []
     for i, row in enumerate(rows, 1):
-        result = fly_suite_row(matrix, row, source, out) if row.kill else \
+        result = fly_suite_row(matrix, row, source, out) if row.suite else \
             fly_row(matrix, row, source)
         results.append(result)
         if progress is not None:
