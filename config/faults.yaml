@@ -20,7 +20,7 @@ scenario:
   controller: pelican_robust
   plant: rigid_body
   ground_contact: true
-  duration_s: 9.0
+  duration_s: 6.0
   settle_s: 0.0
   plant_step_s: 0.001
   control_rate_hz: 500
@@ -40,6 +40,7 @@ rows:
   - name: mocap freeze
     injects: from 2 s on, the mocap repeats its last frame bit for bit (Tracker's lost object)
     faults:
+      duration_s: 10.0  # room to land: hold, land after land_timeout_s (2 s), descend
       sensing: {faults: [{sensor: mocap, kind: freeze, start_s: 2.0, duration_s: 100.0}]}
     must: {hold_within_pose_timeouts: 2.0, lands: true, touchdown_max_m_s: 0.3}
   - name: mocap dropout 0.5 s
@@ -51,6 +52,7 @@ rows:
   - name: mocap lost
     injects: no mocap frames from 2 s on
     faults:
+      duration_s: 10.0
       sensing: {mocap: {dropouts: [{start_s: 2.0, duration_s: 100.0}]}}
     must: {hold_within_pose_timeouts: 2.0, lands: true, touchdown_max_m_s: 0.3}
   # --- lies in the mocap stream ----------------------------------------------------------------
