@@ -84,3 +84,19 @@ def rmse_per_segment(error: np.ndarray, segment: np.ndarray, count: int) -> np.n
         if len(picked):
             out[i] = math.sqrt(float(np.mean(picked ** 2)))
     return out
+
+
+def touchdown_speed_m_s(z: np.ndarray, vz: np.ndarray) -> float | None:
+    """The true vertical speed at a flight's first ground contact, m/s, from the plant's truth:
+    (T,) heights z (m) and vertical velocities vz (m/s) at the recorded steps. Contact is the
+    first sample at or below z = 0 after one above it (the plant's ground holds a vehicle at
+    exactly 0 and stops it there), and its speed is |vz| at the sample before, the last one in
+    the air, within one recorded step of the contact. None if the flight never comes down from
+    the air (it stays up, or starts and stays on the ground)."""
+    airborne = np.flatnonzero(z > 0.0)
+    if not len(airborne):
+        return None
+    down = np.flatnonzero(z[airborne[0]:] <= 0.0)
+    if not len(down):
+        return None
+    return float(abs(vz[airborne[0] + down[0] - 1]))
