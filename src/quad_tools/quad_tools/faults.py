@@ -48,6 +48,7 @@ from quad_sim.sensors import TIME_EPS, MocapSample
 from quad_smc.flight import MISSION, FlightConfig
 from quad_tools import evaluate, report
 from quad_tools.fly import fly
+from quad_tools.metrics import touchdown_speed_m_s
 from quad_tools.runner import Recording, prepare, simulate
 from quad_tools.scenario import Scenario
 
@@ -312,20 +313,6 @@ class Result:
                 'measured': self.measured, 'wall_s': round(self.wall_s, 2)}
 
 
-def touchdown_speed_m_s(rec: Recording) -> float | None:
-    """The true vertical speed at the first touchdown after flying: at the last control step
-    before the plant's ground contact stopped the vehicle (it moves at most 2 ms further), m/s;
-    None if it never touched down."""
-    z = rec.position[:, 2]
-    airborne = np.flatnonzero(z > 0.0)
-    if not len(airborne):
-        return None
-    down = np.flatnonzero(z[airborne[0]:] <= 0.0)
-    if not len(down):
-        return None
-    return float(abs(rec.velocity[airborne[0] + down[0] - 1, 2]))
-
-
 def fault_window(scenario: Scenario, link: LinkFault | None) -> tuple[float, float]:
     """When the row's faults start and when the last ends, s (inf: never)."""
     spans = [(f.start_s, f.start_s + f.duration_s) for f in scenario.sensing.faults]
@@ -368,7 +355,7 @@ def judge(must: Criteria, rec: Recording, link: BridgeLink, window: tuple[float,
     holds = [e.t - start for e in rec.events if e.after == 'hold' and e.t >= start - TIME_EPS]
     landing = [e for e in rec.events if e.after == 'land']
     landed = [e for e in rec.events if e.reason == 'landed']
-    touchdown = touchdown_speed_m_s(rec)
+    touchdown = touchdown_speed_m_s(rec.position[:, 2], rec.velocity[:, 2])
     back, kept = pose_back(link.frames, end)
     error = float(np.nanmax(rec.error))
     measured = {'fault_start_s': start, 'fault_end_s': end, 'hold_after_s': holds[0] if holds
