@@ -11,8 +11,10 @@ it) into the bridge's own :class:`~quad_mocap_bridge.vicon_receiver.ViconReceive
 stamps) and :class:`~quad_mocap_bridge.conditioning.PoseConditioner`, reset when the numbering
 re-anchors as the bridge node does (:class:`BridgeLink`). A row's faults are scenario keys
 (``sensing.faults``, ``sensing.mocap.dropouts``, ``propulsion_faults``) and, for the stream
-itself, a :class:`LinkFault`. With ``--suite`` the rows that involve processes (a killed
-controller or recorder) fly the node suite (:func:`quad_tools.fly.fly`).
+itself, a :class:`LinkFault`. With ``--suite`` the rows that involve processes and packets
+fly the node suite (:func:`quad_tools.fly.fly`, lockstep): a controller or a recorder killed
+mid-flight, and real datagrams sent to the bridge node while the simulator streams its mocap
+to it over UDP.
 
 Every row also checks that each motor command was finite and within [0, V_max] and that
 nothing crashed.
