@@ -126,12 +126,12 @@ rows:
     must: {stays_in_mission: true, max_error_m: 0.1}
   # --- the node suite (--suite only) ----------------------------------------------------------
   - name: garbage flood (UDP)
-    injects: real datagrams of random bytes to the bridge node, 20 per 10 ms for 1 s from 2 s, from the simulator's address
+    injects: real datagrams of random bytes to the bridge node, bursts of 20 10 ms apart for 1 s from 2 s, from the simulator's address
     udp: true
     link: {kind: garbage, start_s: 2.0, duration_s: 1.0, per_frame: 20}
     must: {outcome: completed, max_error_m: 0.1, every_pose_relayed: true}
   - name: refused sender (UDP)
-    injects: real spoofed frames (numbered 2^31, 1 m off) to the bridge node from 127.0.0.2, not on udp.allow, 10 per 10 ms for 1 s from 2 s
+    injects: real spoofed frames (numbered 2^31, 1 m off) to the bridge node from 127.0.0.2, not on udp.allow, bursts of 10 10 ms apart for 1 s from 2 s
     udp: true
     link: {kind: refused, start_s: 2.0, duration_s: 1.0, per_frame: 10}
     must: {outcome: completed, max_error_m: 0.1, every_pose_relayed: true}

@@ -139,8 +139,9 @@ class Row:
     #: --suite only: the node killed mid-flight.
     kill: str | None = spec(None, choices=('quad_smc', 'recorder'))
     #: --suite only: ``link``'s datagrams (garbage, refused) sent over UDP to the bridge node
-    #: while the simulator streams its mocap to it, ``per_frame`` per 10 ms of wall time for
-    #: ``duration_s`` wall seconds from when the simulator is ``start_s`` into the flight.
+    #: while the simulator streams its mocap to it, in bursts of ``per_frame`` 10 ms apart on
+    #: the wall clock for ``duration_s`` wall seconds from when the simulator is ``start_s``
+    #: into the flight (to 10 %).
     udp: bool = spec(False)
     must: Criteria = spec(Criteria())
 
