@@ -40,7 +40,7 @@ rows:
   - name: mocap freeze
     injects: from 2 s on, the mocap repeats its last frame bit for bit (Tracker's lost object)
     faults:
-      duration_s: 10.0  # room to land: hold, land after land_timeout_s (2 s), descend
+      duration_s: 12.0  # room to land: hold, land after land_timeout_s (2 s), descend
       sensing: {faults: [{sensor: mocap, kind: freeze, start_s: 2.0, duration_s: 100.0}]}
     must: {hold_within_pose_timeouts: 2.0, lands: true, touchdown_max_m_s: 0.3}
   - name: mocap dropout 0.5 s
@@ -52,7 +52,7 @@ rows:
   - name: mocap lost
     injects: no mocap frames from 2 s on
     faults:
-      duration_s: 10.0
+      duration_s: 12.0
       sensing: {mocap: {dropouts: [{start_s: 2.0, duration_s: 100.0}]}}
     must: {hold_within_pose_timeouts: 2.0, lands: true, touchdown_max_m_s: 0.3}
   # --- lies in the mocap stream ----------------------------------------------------------------

@@ -24,14 +24,9 @@ HEADLESS = [r.name for r in MATRIX.rows if not r.suite]
 #: Rows that fail today, each for a reason found by the matrix; strict, so a fix turns them red
 #: until the mark goes.
 KNOWN = {
-    'mocap freeze': 'touches down at 0.11 m/s, but the land detector never says landed on dead '
-                    'reckoning: the vehicle never disarms without mocap',
-    'mocap lost': 'touches down at 0.12 m/s, but the land detector never says landed on dead '
-                  'reckoning: the vehicle never disarms without mocap',
-    'stuck IMU': 'a stuck IMU is not detected: 0.5 s of repeated samples swing the Pelican '
-                 '1.3 m off its hover',
-    'one motor at 70 %': 'the pelican_robust SMC does not hold a 30 % weaker rotor: it pitches '
-                         'away and falls 14 m off',
+    'stuck IMU': 'one stuck IMU leaves no rate feedback: 0.5 s of repeated samples swing '
+                 'the Pelican 1.3 m off its hover; stand-ins tried (zero rates, rates from the '
+                 '100 Hz mocap) swing it 1.2-1.5 m',
 }
 
 

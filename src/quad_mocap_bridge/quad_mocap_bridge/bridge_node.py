@@ -278,10 +278,14 @@ class BridgeNode(SuiteNode):
             if c.stale(now) and (waited or c.last is not None):
                 # At most once per THROTTLE_S, even when episodes come faster (a backlog
                 # older than stale_timeout_s flickers): each is counted in stale_events.
-                self.warn(f'stale {track.body}', lambda t=track: stale_warning(
+                # "None yet" and "none since" are keyed apart, so the first stale episode
+                # after the stream began is told at once.
+                key = 'stale' if c.last_received is not None else 'none yet'
+                self.warn(f'{key} {track.body}', lambda t=track: stale_warning(
                     t.body, t.conditioner.age(now)))
 
     def _publish_diagnostics(self) -> None:
+        self._watch()  # a status that says stale has had its warning
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
         array.status = [self._status(track) for track in self.tracks.values()]

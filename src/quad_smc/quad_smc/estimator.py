@@ -731,6 +731,13 @@ class StateEstimator:
         return self._newest()[:, ABIAS:ABIAS + 3].copy()
 
     @property
+    def specific_force_z(self) -> np.ndarray:
+        """(N,) the newest IMU sample's specific force along body z less its estimated bias,
+        m/s² (about g on the ground or in a hover, whatever the pose says)."""
+        rows = np.arange(self._head.shape[0])
+        return self._hist_u[rows, self._head, 5] - self._newest()[:, ABIAS + 2]
+
+    @property
     def gyro_bias(self) -> np.ndarray:
         """(N, 3) estimated gyro bias, rad/s."""
         return self._newest()[:, GBIAS:GBIAS + 3].copy()

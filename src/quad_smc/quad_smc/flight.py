@@ -94,6 +94,10 @@ class FlightConfig:
     #: ... collective thrust commanded below this fraction of the nominal hover thrust is the
     #: ground carrying the weight (maybe landed).
     land_low_thrust: float = spec(0.5, low=0.01, high=0.9)
+    #: ... with the pose lost (the estimated velocity drifts on dead reckoning), a specific
+    #: force along body z above this fraction of g, while the thrust is low, is the ground
+    #: carrying the weight (ground contact): in the air low thrust reads less than that.
+    land_support_g: float = spec(0.8, low=0.6, high=0.99)
     #: ... the time the three stages take when their conditions hold throughout (a third each).
     land_trigger_time_s: float = spec(1.0, low=0.03, high=10.0, unit='s')
     #: A pose older than this: hold on the estimate.
@@ -144,6 +148,7 @@ PARAMS = np.dtype([
     ('takeoff_altitude', F8), ('takeoff_duration', F8), ('land_speed', F8),
     ('crawl_speed', F8), ('crawl_altitude', F8), ('detect_vz', F8), ('detect_vxy', F8),
     ('detect_rotation', F8), ('low_thrust', F8),  # N: the fraction times the hover thrust
+    ('support', F8),  # m/s²: land_support_g times g
     ('stage_time', F8),  # each land detector stage, s
     ('pose_timeout', F8), ('land_timeout', F8), ('geofence_min', F8, 3), ('geofence_max', F8, 3),
 ])
@@ -156,15 +161,16 @@ MEMORY = np.dtype([
     ('yaw', F8),  # its yaw then, rad
     ('epoch', np.int64),  # in the mission: which of FlightManager.epochs it started at
     ('thrust', F8),  # the collective thrust the controller last commanded, N
+    ('specific_force', F8),  # measured along body z at the newest IMU sample, m/s² (NaN: none)
     ('land_stage', np.int64),  # the land detector's, a code of LAND_STAGES
     ('contact_since', F8),  # since when the ground contact condition holds (inf: it does not)
     ('low_since', F8),  # since when the maybe-landed condition holds (inf: it does not)
 ])
 
 
-def pack_params(cfg: FlightConfig, hover_thrust_n: float) -> np.ndarray:
+def pack_params(cfg: FlightConfig, hover_thrust_n: float, gravity_m_s2: float) -> np.ndarray:
     """The (1,) :data:`PARAMS` record of a configuration, for a vehicle whose nominal hover
-    thrust (its weight) is ``hover_thrust_n``."""
+    thrust (its weight) is ``hover_thrust_n``, under gravity ``gravity_m_s2``."""
     p = np.zeros(1, PARAMS)
     p['takeoff_altitude'], p['takeoff_duration'] = cfg.takeoff_altitude_m, cfg.takeoff_duration_s
     p['land_speed'], p['crawl_speed'] = cfg.land_speed_m_s, cfg.land_crawl_speed_m_s
@@ -172,6 +178,7 @@ def pack_params(cfg: FlightConfig, hover_thrust_n: float) -> np.ndarray:
     p['detect_vz'], p['detect_vxy'] = cfg.land_detect_vz_m_s, cfg.land_detect_vxy_m_s
     p['detect_rotation'] = cfg.land_detect_rotation_rad_s
     p['low_thrust'] = cfg.land_low_thrust * hover_thrust_n
+    p['support'] = cfg.land_support_g * gravity_m_s2
     p['stage_time'] = cfg.land_trigger_time_s / 3.0
     p['pose_timeout'], p['land_timeout'] = cfg.pose_timeout_s, cfg.land_timeout_s
     p['geofence_min'], p['geofence_max'] = cfg.geofence_min_m, cfg.geofence_max_m
@@ -199,13 +206,19 @@ def _held(since: float, holds: bool, t: float) -> float:
 
 
 @njit(cache=True)
-def land_detector(p, m, t: float, vel, rates) -> int:
+def land_detector(p, m, t: float, vel, rates, pose_age: float) -> int:
     """The land detector's stage at t (a code of :data:`LAND_STAGES`), from the estimated
     velocity, the Euler rates and the thrust last commanded, each stage's condition held for
     ``stage_time`` after the stage before it was reached. It runs while landing (descent
-    commanded): the one place that decides touchdown, and it never reads the height."""
-    still = (abs(vel[2]) < p.detect_vz
-             and math.sqrt(vel[0] * vel[0] + vel[1] * vel[1]) < p.detect_vxy)
+    commanded): the one place that decides touchdown, and it never reads the height. With the
+    pose older than ``pose_timeout`` the estimated velocity is dead reckoning, off by its
+    drift (0.08 m/s after a 5 s descent, measured): ground contact is then the ground carrying
+    the weight that the low thrust does not (the measured specific force)."""
+    if pose_age <= p.pose_timeout:
+        still = (abs(vel[2]) < p.detect_vz
+                 and math.sqrt(vel[0] * vel[0] + vel[1] * vel[1]) < p.detect_vxy)
+    else:
+        still = m.thrust < p.low_thrust and m.specific_force > p.support
     rotating = False
     for a in range(3):
         rotating |= not abs(rates[a]) < p.detect_rotation
@@ -326,7 +339,7 @@ def vehicle_step(p, m, table, rows, t: float, pos, vel, euler, rates, pose_age: 
     log[0, 1] = m.state
     log[0, 0] = failsafe(p, m, t, pos, euler[2], pose_age)
     log[1, 1] = m.state
-    if m.state == LAND and land_detector(p, m, t, vel, rates) == LANDED_STAGE:
+    if m.state == LAND and land_detector(p, m, t, vel, rates, pose_age) == LANDED_STAGE:
         _go(m, DISARMED, t, pos, m.yaw)
         log[1, 0] = LANDED
     return track(p, m, table, rows, t, pos, euler[2], ref)
@@ -426,15 +439,18 @@ class FlightManager:
     """The state machine of N vehicles, with the reference it produces in each state."""
 
     def __init__(self, config: FlightConfig, mission: Mission, hover_thrust_n: float, n: int = 1,
-                 initial: FlightState = FlightState.DISARMED) -> None:
+                 initial: FlightState = FlightState.DISARMED,
+                 gravity_m_s2: float = 9.80665) -> None:
         #: The nominal vehicle's weight, N: the land detector's low thrust is a fraction of it.
         self.hover_thrust_n = hover_thrust_n
+        self.gravity_m_s2 = gravity_m_s2
         self.config = config
         self.mission = mission
         self.n = n
         self.memory = np.zeros(n, MEMORY)
         self.memory['state'] = STATES.index(initial)
         self.memory['contact_since'] = self.memory['low_since'] = np.inf
+        self.memory['specific_force'] = np.nan
         #: When vehicles started the mission, s: its time is t minus one of these.
         self.epochs = [0.0]
         #: Every change of state, in order.
@@ -452,7 +468,8 @@ class FlightManager:
 
     @config.setter
     def config(self, cfg: FlightConfig) -> None:
-        self._config, self._params = cfg, pack_params(cfg, self.hover_thrust_n)
+        self._config, self._params = cfg, pack_params(cfg, self.hover_thrust_n,
+                                                      self.gravity_m_s2)
 
     @property
     def states(self) -> np.ndarray:
@@ -489,10 +506,14 @@ class FlightManager:
         return accepted, f'{name} is not allowed in state {STATES[before[0]].value}'
 
     def step(self, t: float, state: VehicleState, pose_age: np.ndarray, ref: np.ndarray,
-             law: Fused | None = None) -> np.ndarray:
+             law: Fused | None = None, specific_force: np.ndarray | None = None) -> np.ndarray:
         """Failsafes, then the reference each vehicle tracks now into the (N,) REFERENCE
         records ``ref``; (N,) whether its motors run (this manager's array, valid until its
-        next step). With ``law``, a controller's step runs in the same kernel."""
+        next step). With ``law``, a controller's step runs in the same kernel.
+        ``specific_force``: (N,) measured along body z, m/s², for the land detector on dead
+        reckoning (none: unknown, and then a vehicle without a pose never says landed)."""
+        if specific_force is not None:
+            self.memory['specific_force'] = specific_force
         table, rows = self.mission.rows(t, self.epochs)
         kernel, law_args = law if law is not None else (self._step, ())
         count = kernel(self._params, self.memory, table, rows, t, state.position,

@@ -96,7 +96,7 @@ class Onboard:
         nominal = self.law.nominal
         self.flight = FlightManager(flight, mission or Mission(self.law.trajectory),
                                     nominal.mass_kg * nominal.gravity_m_s2, n,
-                                    FlightState(plan.initial_state))
+                                    FlightState(plan.initial_state), nominal.gravity_m_s2)
         #: Whether the controller's step runs in the flight manager's kernel.
         self._fused = hasattr(self.controller, 'fused')
         self.commands = list(plan.commands)
@@ -184,12 +184,14 @@ class Onboard:
         while self.commands and self.commands[0].t_s <= t + DUE_EPS_S:
             self.command(self.commands.pop(0).command, t)
         state = self.truth if self.estimator is None else self.estimator.state()
+        force = None if self.estimator is None else self.estimator.specific_force_z
         if self._fused:  # one compiled call: the flight manager's kernel runs the law too
             active = self.flight.step(t, state, self.pose_age(t), self._ref,
-                                      self.controller.fused)
+                                      self.controller.fused, force)
             cmd = self.controller.command
         else:
-            active = self.flight.step(t, state, self.pose_age(t), self._ref)
+            active = self.flight.step(t, state, self.pose_age(t), self._ref,
+                                      specific_force=force)
             cmd = self.controller.update(t, state, self._ref, active)
             self.flight.commanded(cmd['thrust'])
         return Step(t, state, self._ref, cmd, active, self._states)

@@ -101,11 +101,13 @@ def test_a_landing_descends_fast_then_crawls_on_below_the_ground_until_landed():
     assert ref['position'][0, 2] == pytest.approx(0.5 - CFG.land_crawl_speed_m_s)
 
 
-def landing(thrust_n: float, *, stamps, vel=(0.0, 0.0, 0.0), rates=(0.0, 0.0, 0.0), z=0.0
+def landing(thrust_n: float, *, stamps, vel=(0.0, 0.0, 0.0), rates=(0.0, 0.0, 0.0), z=0.0,
+            pose_age: float = 0.0, force: float | None = None
             ) -> tuple[FlightManager, list[tuple[float, str]]]:
     """A vehicle landing from t = 0, stepped at ``stamps`` with its estimate at height z with
-    velocity ``vel`` and Euler rates ``rates``, the controller commanding ``thrust_n`` each
-    step; the land detector's stage after each step."""
+    velocity ``vel`` and Euler rates ``rates``, its pose ``pose_age`` s old and the IMU's
+    specific force along body z ``force``, the controller commanding ``thrust_n`` each step;
+    the land detector's stage after each step."""
     fm = FlightManager(CFG, Mission(HELIX), HOVER_N, initial=FlightState.ARMED)
     here = np.array([[0.0, 0.0, z]])
     fm.command('takeoff', 0.0, here, np.zeros(1))
@@ -115,7 +117,8 @@ def landing(thrust_n: float, *, stamps, vel=(0.0, 0.0, 0.0), rates=(0.0, 0.0, 0.
     seen = []
     for t in stamps:
         ref = np.empty(1, REFERENCE)
-        active = fm.step(t, s, np.zeros(1), ref)
+        active = fm.step(t, s, np.full(1, pose_age), ref,
+                         specific_force=None if force is None else np.array([force]))
         fm.commanded(np.array([thrust_n]))
         seen.append((t, LAND_STAGES[fm.memory['land_stage'][0]]
                      if active[0] else 'disarmed'))
@@ -156,6 +159,27 @@ def test_the_land_detector_never_disarms_in_the_air_whatever_the_estimated_heigh
         fm, seen = landing(thrust, stamps=stamps, vel=vel, z=z)
         assert fm.state == FlightState.LAND, (z, vel, thrust)
         assert {s for _, s in seen} <= {'in air', 'ground contact'}
+
+
+def test_on_dead_reckoning_the_land_detector_reads_the_ground_carrying_the_weight():
+    """With the pose lost the estimated velocity drifts (here 0.15 m/s down, as if still
+    descending): ground contact is the IMU's specific force near g while the thrust is low.
+    Falling (half g measured) or with hover thrust, or with no specific force known, it never
+    lands; on the ground it lands after the trigger time, as with a pose."""
+    g, drift = FlightConfig().land_support_g, (0.05, 0.1, -0.15)
+    stamps = np.arange(1, 801) * 0.005  # 4 s
+    lost = {'stamps': stamps, 'vel': drift, 'pose_age': 10 * CFG.land_timeout_s}
+    fm, seen = landing(0.3 * HOVER_N, force=9.80665, **lost)
+    assert fm.state == FlightState.DISARMED and fm.events[-1].reason == 'landed'
+    assert first(seen, 'disarmed') == pytest.approx(CFG.land_trigger_time_s, abs=0.006)
+    for thrust, force in ((0.3 * HOVER_N, 0.5 * 9.80665), (HOVER_N, 9.80665),
+                          (0.3 * HOVER_N, (g - 0.01) * 9.80665), (0.3 * HOVER_N, None)):
+        fm, seen = landing(thrust, force=force, **lost)
+        assert fm.state == FlightState.LAND, (thrust, force)
+        assert {s for _, s in seen} == {'in air'}, (thrust, force)
+    # With a fresh pose the drift-free velocity decides, as before: this one is moving.
+    fm, _ = landing(0.3 * HOVER_N, force=9.80665, stamps=stamps, vel=drift)
+    assert fm.state == FlightState.LAND
 
 
 def test_motion_resets_the_land_detector_and_each_stage_needs_its_own_conditions():
