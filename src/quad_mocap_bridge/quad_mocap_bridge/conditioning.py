@@ -180,7 +180,12 @@ class PoseConditioner:
             if stamp > received + self.config.max_future_s:
                 return 'future'
         elif track is not None and track[2] is not None and (
-                stamp - track[0] > arrived - track[2] + self.config.max_future_s):
+                stamp - track[0] > arrived - track[2] + self.config.max_future_s
+                and stamp > received + self.config.max_future_s):
+            # On simulation time a stamp is ahead only if it is ahead of both clocks: /clock
+            # lags the simulator on a busy machine, and lockstep runs faster than the wall
+            # clock (across a 2.5 s mocap gap at 1.2x, the wall clock alone refused every
+            # genuine pose after it, for good).
             return 'future'
         if track is None:
             return None

@@ -323,3 +323,17 @@ def test_on_simulation_time_stamps_are_judged_against_the_wall_clock():
                        arrived=100.6) is None
     assert c.last_rejection == 'future'
     assert c.condition(10.3, np.array([0.0, 0.0, 1.0]), IDENTITY, clock, arrived=100.6)
+
+
+def test_on_simulation_time_faster_than_the_wall_clock_a_gap_locks_nothing_out():
+    """Lockstep at 1.5x real time across a 2.5 s mocap gap: the stamps ran 0.8 s ahead of
+    the wall clock between the last pose and the next, but not ahead of the simulation clock:
+    the genuine stream is taken again at once; a pose an hour ahead of both is not."""
+    c = PoseConditioner(ConditionerConfig(max_future_s=0.05))
+    here = np.array([0.0, 0.0, 1.0])
+    assert c.condition(4.5, here, IDENTITY, 4.5, arrived=100.0) is not None
+    assert c.condition(7.0 + 3600.0, here, IDENTITY, 7.0, arrived=100.0 + 2.5 / 1.5) is None
+    assert c.last_rejection == 'future'
+    for k in range(3):
+        t = 7.0 + 0.01 * k
+        assert c.condition(t, here, IDENTITY, t, arrived=100.0 + (t - 4.5) / 1.5) is not None
