@@ -644,6 +644,8 @@ class StateEstimator:
         self._order_t = np.full(n, -np.inf)  # the newest accepted mocap stamp
         self._rejected = np.zeros((n, len(REJECTIONS)), dtype=np.int64)
         self._logged = np.zeros((n, 2), dtype=np.int64)  # re-anchorings and resets logged
+        self._logged_total = 0
+        self._index = np.arange(n)
         self._scratch = np.empty(SIZE)
         self._ones = np.ones(n, dtype=np.bool_)
         self._hist = (self._hist_t, self._hist_u, self._hist_s, self._head, self._count,
@@ -692,8 +694,11 @@ class StateEstimator:
 
     def _log_events(self) -> None:
         """Log each re-anchoring of the IMU clock and each reset to the mocap pose."""
-        events = self._rejected[:, [IMU_REANCHOR, MOCAP_RESET]]
-        if np.array_equal(events, self._logged):
+        # A view (adjacent columns), and counts only grow: one sum tells whether any changed,
+        # at a few µs of the 1 kHz step.
+        events = self._rejected[:, IMU_REANCHOR:MOCAP_RESET + 1]
+        total = int(events.sum())
+        if total == self._logged_total:
             return
         for column, what in enumerate(('IMU clock re-anchored on a run of consistent samples',
                                        'state reset to a run of agreeing, gated poses')):
@@ -703,6 +708,7 @@ class StateEstimator:
                             float(self._now[rows[0]]), rows[:8].tolist(),
                             int(events[rows, column].sum()))
         self._logged[:] = events
+        self._logged_total = total
 
     def state(self) -> VehicleState:
         """The estimate at the newest IMU time."""
@@ -734,8 +740,7 @@ class StateEstimator:
     def specific_force_z(self) -> np.ndarray:
         """(N,) the newest IMU sample's specific force along body z less its estimated bias,
         m/s² (about g on the ground or in a hover, whatever the pose says)."""
-        rows = np.arange(self._head.shape[0])
-        return self._hist_u[rows, self._head, 5] - self._newest()[:, ABIAS + 2]
+        return self._hist_u[self._index, self._head, 5] - self._newest()[:, ABIAS + 2]
 
     @property
     def gyro_bias(self) -> np.ndarray:
@@ -750,4 +755,4 @@ class StateEstimator:
         return {name: self._rejected[:, k].copy() for k, name in enumerate(REJECTIONS)}
 
     def _newest(self) -> np.ndarray:
-        return self._hist_s[np.arange(self._head.shape[0]), self._head]
+        return self._hist_s[self._index, self._head]

@@ -32,7 +32,7 @@ from numba import njit, prange
 
 from quad_core.config import spec
 from quad_core.jit import serial_and_parallel
-from quad_core.types import VehicleState
+from quad_core.types import REFERENCE, VehicleState
 from quad_smc.trajectory import Trajectory
 
 F8 = np.float64
@@ -385,23 +385,64 @@ PARALLEL_FROM = 64
 
 # --- the mission ---------------------------------------------------------------------------------
 
-class Mission:
-    """The mission trajectory as REFERENCE records at elapsed times.
+@njit(cache=True)
+def _wrap(angle: float) -> float:
+    return math.atan2(math.sin(angle), math.cos(angle))
 
-    With ``period_s``, the records on that grid up to ``duration_s`` are computed once, in one
-    vectorised call, and a time on the grid is looked up (the headless runner's fixed control
-    steps); any other time is sampled when asked.
+
+@njit(cache=True)
+def _copy(a, r) -> None:
+    for k in range(3):
+        r.position[k], r.velocity[k], r.acceleration[k] = (a.position[k], a.velocity[k],
+                                                           a.acceleration[k])
+    r.yaw, r.yaw_rate, r.yaw_acceleration = a.yaw, a.yaw_rate, a.yaw_acceleration
+
+
+@njit(cache=True)
+def _between(table, i: int, s: float, h: float, on_grid: float, out, k: int) -> None:
+    """``out[k]`` = the record at s ∈ [0, 1) of the way from ``table[i]`` to ``table[i + 1]``,
+    h apart: on the grid (within ``on_grid`` s) the record itself; between, cubic Hermite
+    (position from positions and velocities, velocity from velocities and accelerations,
+    yaw likewise, the short way round) and acceleration linear."""
+    a, b, r = table[i], table[i + 1], out[k]
+    if s * h <= on_grid or (1.0 - s) * h <= on_grid:
+        _copy(a if s * h <= on_grid else b, r)
+        return
+    h00, h10 = (1.0 + 2.0 * s) * (1.0 - s) ** 2, s * (1.0 - s) ** 2 * h
+    h01, h11 = s * s * (3.0 - 2.0 * s), s * s * (s - 1.0) * h
+    for j in range(3):
+        r.position[j] = (h00 * a.position[j] + h10 * a.velocity[j] + h01 * b.position[j]
+                         + h11 * b.velocity[j])
+        r.velocity[j] = (h00 * a.velocity[j] + h10 * a.acceleration[j] + h01 * b.velocity[j]
+                         + h11 * b.acceleration[j])
+        r.acceleration[j] = (1.0 - s) * a.acceleration[j] + s * b.acceleration[j]
+    yaw_b = a.yaw + _wrap(b.yaw - a.yaw)
+    r.yaw = h00 * a.yaw + h10 * a.yaw_rate + h01 * yaw_b + h11 * b.yaw_rate
+    r.yaw_rate = (h00 * a.yaw_rate + h10 * a.yaw_acceleration + h01 * b.yaw_rate
+                  + h11 * b.yaw_acceleration)
+    r.yaw_acceleration = (1.0 - s) * a.yaw_acceleration + s * b.yaw_acceleration
+
+
+class Mission:
+    """The mission trajectory as REFERENCE records at elapsed times, tabulated on a grid of
+    ``period_s`` (the control period) in blocks, each computed in one vectorised call when the
+    mission first reaches it. A time on the grid is looked up (the headless runner's and
+    lockstep's steps: exactly the sampled record); a time between two grid points (a real-time
+    stamp) is interpolated between them (:func:`_between`; within 1e-9 m of the sample at 1 ms,
+    tested), since sampling a trajectory for one time costs 0.1-0.9 ms, as much as the rest of
+    a 1 kHz step.
     """
 
     #: A time this close to a grid point is on it, s.
     ON_GRID_S = 1e-9
+    #: Grid points per block, and how many blocks are kept.
+    BLOCK, KEPT = 1024, 4
 
-    def __init__(self, trajectory: Trajectory, period_s: float | None = None,
-                 duration_s: float = 0.0) -> None:
+    def __init__(self, trajectory: Trajectory, period_s: float) -> None:
         self.trajectory = trajectory
         self._period = period_s
-        self._table = (trajectory.sample(np.arange(round(duration_s / period_s) + 1)
-                                         * period_s).records() if period_s else None)
+        self._blocks: dict[int, np.ndarray] = {}
+        self._out = np.zeros(1, REFERENCE)
         self._rows = np.zeros(1, np.int64)
 
     def rows(self, t: float, epochs: list[float]) -> tuple[np.ndarray, np.ndarray]:
@@ -409,20 +450,27 @@ class Mission:
         ``epochs[k]`` is ``table[row[k]]``. The arrays are this mission's, valid until its next
         call."""
         if len(self._rows) != len(epochs):
-            self._rows = np.zeros(len(epochs), np.int64)
-        table, rows = self._table, self._rows
-        if table is not None:
-            for k, epoch in enumerate(epochs):  # on the grid: looked up
-                steps = (t - epoch) / self._period
-                row = round(steps)
-                if not (0 <= row < len(table)
-                        and abs(steps - row) * self._period <= self.ON_GRID_S):
-                    break
-                rows[k] = row
-            else:
-                return table, rows
-        rows[:] = np.arange(len(epochs))
-        return self.trajectory.sample(t - np.asarray(epochs)).records(), rows
+            self._out, self._rows = np.zeros(len(epochs), REFERENCE), np.arange(len(epochs))
+        for k, epoch in enumerate(epochs):
+            steps = (t - epoch) / self._period
+            near = round(steps)
+            i = near if abs(steps - near) * self._period <= self.ON_GRID_S else math.floor(steps)
+            block, row = divmod(i, self.BLOCK)
+            _between(self._block(block), row, steps - i, self._period, self.ON_GRID_S,
+                     self._out, k)
+        return self._out, self._rows
+
+    def _block(self, block: int) -> np.ndarray:
+        """The records of grid points block·BLOCK … (block + 1)·BLOCK (one past, so that
+        every row of the block has its successor)."""
+        table = self._blocks.get(block)
+        if table is None:
+            if len(self._blocks) >= self.KEPT:
+                del self._blocks[next(iter(self._blocks))]
+            steps = block * self.BLOCK + np.arange(self.BLOCK + 1)
+            table = self._blocks[block] = self.trajectory.sample(
+                steps * self._period).records()
+        return table
 
 
 #: A controller's step fused into the flight manager's kernel, as

@@ -84,17 +84,17 @@ class Step:
 class Onboard:
     """Estimator (or ground truth), flight manager with its failsafes, and controller, for N
     vehicles. ``plan`` sets the flight state at start and the operator commands run at their
-    times (simulation); ``mission`` defaults to sampling the trajectory at each step."""
+    times (simulation). The mission is the trajectory on the control period's grid."""
 
     def __init__(self, scenario: SmcScenario, flight: FlightConfig, use_estimator: bool,
-                 plan: FlightPlan, n: int = 1, law: Law | None = None,
-                 mission: Mission | None = None) -> None:
+                 plan: FlightPlan, n: int = 1, law: Law | None = None) -> None:
         self.law = law or build_law(scenario)
         self.n = n
         self.controller = self.law.controller
         self.controller.reset(n)
         nominal = self.law.nominal
-        self.flight = FlightManager(flight, mission or Mission(self.law.trajectory),
+        mission = Mission(self.law.trajectory, 1.0 / scenario.control_rate_hz)
+        self.flight = FlightManager(flight, mission,
                                     nominal.mass_kg * nominal.gravity_m_s2, n,
                                     FlightState(plan.initial_state), nominal.gravity_m_s2)
         #: Whether the controller's step runs in the flight manager's kernel.

@@ -28,6 +28,8 @@ CFG = FlightConfig()
 HELIX = build_trajectory(HelixConfig())
 #: The nominal hover thrust of these vehicles, N.
 HOVER_N = 10.0
+#: The control period the missions are tabulated on, s.
+PERIOD = 0.002
 
 
 def states(*rows) -> VehicleState:
@@ -50,7 +52,7 @@ def names(fm: FlightManager) -> list[str]:
 
 
 def test_commands_move_between_states_and_say_why_not():
-    fm = FlightManager(CFG, Mission(HELIX), HOVER_N)
+    fm = FlightManager(CFG, Mission(HELIX, PERIOD), HOVER_N)
     here, yaw = np.zeros((1, 3)), np.zeros(1)
     assert fm.command('takeoff', 0.0, here, yaw)[1] == 'takeoff is not allowed in state disarmed'
     assert fm.command('fly', 0.0, here, yaw)[1] == "unknown command 'fly'"
@@ -64,7 +66,7 @@ def test_commands_move_between_states_and_say_why_not():
 
 
 def test_each_vehicle_of_a_batch_has_its_own_failsafe():
-    fm = FlightManager(CFG, Mission(HELIX), HOVER_N, n=4, initial=FlightState.MISSION)
+    fm = FlightManager(CFG, Mission(HELIX, PERIOD), HOVER_N, n=4, initial=FlightState.MISSION)
     s = states(((1.0, 0, 1), (0, 0, 0), 0.0), ((1.0, 0, 1), (0, 0, 0), 0.0),
                ((60.0, 0, 1), (0, 0, 0), 0.0), ((1.0, 0, 1), (0, 0, 0), 0.5))
     active, ref = step(fm, 1.0, s, [0.01, 0.2, 0.01, 3.0])
@@ -79,7 +81,7 @@ def test_each_vehicle_of_a_batch_has_its_own_failsafe():
 
 
 def test_a_landing_descends_fast_then_crawls_on_below_the_ground_until_landed():
-    fm = FlightManager(CFG, Mission(HELIX), HOVER_N, initial=FlightState.ARMED)
+    fm = FlightManager(CFG, Mission(HELIX, PERIOD), HOVER_N, initial=FlightState.ARMED)
     s = states(((0.0, 0.0, 1.0), (0, 0, 0), 0.2))
     fm.command('takeoff', 0.0, s.position, s.euler[:, 2])
     fm.command('land', 0.0, s.position, s.euler[:, 2])
@@ -108,7 +110,7 @@ def landing(thrust_n: float, *, stamps, vel=(0.0, 0.0, 0.0), rates=(0.0, 0.0, 0.
     velocity ``vel`` and Euler rates ``rates``, its pose ``pose_age`` s old and the IMU's
     specific force along body z ``force``, the controller commanding ``thrust_n`` each step;
     the land detector's stage after each step."""
-    fm = FlightManager(CFG, Mission(HELIX), HOVER_N, initial=FlightState.ARMED)
+    fm = FlightManager(CFG, Mission(HELIX, PERIOD), HOVER_N, initial=FlightState.ARMED)
     here = np.array([[0.0, 0.0, z]])
     fm.command('takeoff', 0.0, here, np.zeros(1))
     fm.command('land', 0.0, here, np.zeros(1))
@@ -192,7 +194,7 @@ def test_motion_resets_the_land_detector_and_each_stage_needs_its_own_conditions
     fm, seen = landing(np.nan, stamps=stamps)
     assert fm.state == FlightState.LAND and seen[-1][1] == 'ground contact'
     # A bounce (one step at 0.3 m/s) just before the trigger time starts it all over.
-    fm = FlightManager(CFG, Mission(HELIX), HOVER_N, initial=FlightState.ARMED)
+    fm = FlightManager(CFG, Mission(HELIX, PERIOD), HOVER_N, initial=FlightState.ARMED)
     here = np.zeros((1, 3))
     fm.command('takeoff', 0.0, here, np.zeros(1))
     fm.command('land', 0.0, here, np.zeros(1))
@@ -216,7 +218,7 @@ def test_landing_settings_are_checked_against_each_other():
 
 
 def test_takeoff_is_the_minimum_jerk_climb_to_the_takeoff_altitude():
-    fm = FlightManager(CFG, Mission(HELIX), HOVER_N, initial=FlightState.ARMED)
+    fm = FlightManager(CFG, Mission(HELIX, PERIOD), HOVER_N, initial=FlightState.ARMED)
     fm.command('takeoff', 2.0, np.array([[0.5, 0.0, 0.1]]), np.array([0.3]))
     s = states(((0.5, 0.0, 0.1), (0, 0, 0), 0.3))
     heights = [step(fm, 2.0 + f * CFG.takeoff_duration_s, s, 0.0)[1]['position'][0, 2]
@@ -226,22 +228,37 @@ def test_takeoff_is_the_minimum_jerk_climb_to_the_takeoff_altitude():
 
 
 def test_no_state_yet_keeps_the_motors_off_and_the_flight_state():
-    fm = FlightManager(CFG, Mission(HELIX), HOVER_N, initial=FlightState.MISSION)
+    fm = FlightManager(CFG, Mission(HELIX, PERIOD), HOVER_N, initial=FlightState.MISSION)
     active, _ = step(fm, 0.5, states(((0, 0, 0), (0, 0, 0), 0.0)), np.inf)
     assert not active[0] and fm.state == FlightState.MISSION and not fm.events
 
 
-def test_the_tabulated_mission_is_the_sampled_one_on_its_grid():
-    table, sampled = Mission(HELIX, 0.002, 4.0), Mission(HELIX)
-    for elapsed in (0.0, 0.002, 1.5, 3.998, 4.0):
-        rows, index = table.rows(elapsed + 2.0, [2.0])  # started at t = 2 s
-        ref, at = sampled.rows(elapsed + 2.0, [2.0])
+def test_the_mission_is_the_sampled_trajectory_on_its_grid_and_close_between():
+    """On the grid (started at t = 2 s, across blocks, past the duration of any table) the
+    record is the sampled one to the last bit of rounding; between two grid points (a
+    jittery real-time stamp) it is within 1e-9 m, 1e-6 m/s and 1e-3 m/s² of the sample; two
+    vehicles that started at different times each get their own."""
+    mission = Mission(HELIX, PERIOD)
+    grid = [0.0, PERIOD, 1.5, Mission.BLOCK * PERIOD, 3.998, 40.0]
+    for elapsed in grid:
+        table, rows = mission.rows(elapsed + 2.0, [2.0])
+        exact = HELIX.sample(elapsed).records()[0]
         for name in REFERENCE.names:
-            np.testing.assert_allclose(rows[index[0]][name], ref[at[0]][name], rtol=1e-12,
+            np.testing.assert_allclose(table[rows[0]][name], exact[name], rtol=1e-12,
                                        atol=1e-15)
-    # Off the grid or past its end it samples.
-    rows, index = table.rows(9.0, [8.9987, 0.0])
-    np.testing.assert_allclose(rows[index[1]]['position'], HELIX.sample(9.0).position[0])
+    rng = np.random.default_rng(0)
+    for elapsed in rng.uniform(0.0, 30.0, 200):
+        table, rows = mission.rows(elapsed, [0.0])
+        exact = HELIX.sample(elapsed).records()[0]
+        got = table[rows[0]]
+        for name, tol in (('position', 1e-9), ('velocity', 1e-6), ('acceleration', 1e-3),
+                          ('yaw', 1e-9), ('yaw_rate', 1e-6)):
+            np.testing.assert_allclose(got[name], exact[name], atol=tol, err_msg=name)
+    table, rows = mission.rows(9.0, [8.9987, 0.0])
+    np.testing.assert_allclose(table[rows[1]]['position'], HELIX.sample(9.0).position[0],
+                               atol=1e-9)
+    np.testing.assert_allclose(table[rows[0]]['position'], HELIX.sample(0.0013).position[0],
+                               atol=1e-9)
 
 
 def test_a_flight_plan_is_validated():

@@ -31,7 +31,7 @@ from quad_sim import params as prm
 from quad_sim.disturbance import schedule
 from quad_sim.plant import ROTOR, Plant
 from quad_sim.sensors import TIME_EPS, MocapSample, SensorSuite
-from quad_smc.flight import Mission, Transition
+from quad_smc.flight import Transition
 from quad_smc.onboard import Law, Onboard, Step, build_law
 from quad_smc.trajectory import Trajectory
 from quad_tools.metrics import BatchMetrics
@@ -145,11 +145,10 @@ def _initial_state(setup: Setup, plant: Plant) -> np.ndarray:
 def onboard_for(setup: Setup, n: int) -> Onboard:
     """The onboard stack of ``n`` vehicles for a scenario: estimator (with realistic sensing),
     flight manager and failsafes with the scenario's flight settings and plan, and the
-    controller. The mission is tabulated at the control rate, where the runner steps."""
+    controller."""
     sc = setup.scenario
-    mission = Mission(setup.trajectory, 1.0 / sc.control_rate_hz, sc.duration_s)
     return Onboard(sc, sc.flight, sc.sensing.mode == 'realistic', sc.flight_plan, n,
-                   Law(setup.nominal, setup.trajectory, setup.controller), mission)
+                   Law(setup.nominal, setup.trajectory, setup.controller))
 
 
 def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
