@@ -312,13 +312,15 @@ def test_a_recorded_topic_that_no_node_publishes_is_refused_before_the_flight(tm
 
 
 def test_a_node_that_never_gets_ready_is_named_with_the_reason(tmp_path, capsys):
+    # Long enough for every node to start and say what it waits for on a busy machine (2 s
+    # was not: "quad_mocap_bridge (not heard from)"); the bridge then never gets ready.
     path = scenario_file(tmp_path, 'unready', nodes={
-        'quad_sim': {'start_timeout_s': 2.0},
+        'quad_sim': {'start_timeout_s': 20.0},
         'quad_mocap_bridge': {'ready_subscribers': ['/vrpn_mocap/quad/pose=9']}})
     out = tmp_path / 'fly'
     assert cli.main(['fly', str(path), '--out', str(out)]) == 2
     err = capsys.readouterr().err
-    assert 'the flight suite not ready: not ready within start_timeout_s 2 s: waiting for ' in err
+    assert 'the flight suite not ready: not ready within start_timeout_s 20 s: waiting for ' in err
     assert re.search(r'quad_mocap_bridge \(waiting for /vrpn_mocap/quad/pose \(\d of 9 '
                      r'subscribers matched\)\)', err), err
     assert 'recorded nothing' not in err

@@ -224,13 +224,14 @@ class BridgeNode(SuiteNode):
         clock = self.get_clock()
         self.on_sample(self.cfg.body, m.stamp_ns(msg.header.stamp), position, quaternion,
                        clock.now().nanoseconds,
-                       time.time_ns() if clock.ros_time_is_active else None)
+                       time.monotonic_ns() if clock.ros_time_is_active else None)
 
     def on_sample(self, body: str, stamp_ns: int | None, position, quaternion,
                   received_ns: int, arrived_ns: int | None = None) -> bool:
         """Condition one pose and publish it if accepted; no stamp: receive time − latency.
-        ``arrived_ns``: the arrival on the wall clock, where the node runs on simulation time
-        (the conditioner then judges stamps against it, not against the lagging /clock)."""
+        ``arrived_ns``: the arrival on the monotonic clock, where the node runs on simulation
+        time (the conditioner then judges stamps against it too, not against the lagging
+        /clock alone)."""
         track = self.tracks.get(body) or self.track(body)
         c = track.conditioner
         if stamp_ns is None:

@@ -5,7 +5,8 @@ MAVLink. A source hands each sample to :meth:`PoseConditioner.condition` with it
 stamp (or ``None`` when it has none: then ``received − latency_s`` is used) and the time it was
 received, on the clock that :meth:`PoseConditioner.stale` is later asked with. Where that clock
 is simulation time, which a node learns from /clock messages and so lags the simulator, the
-source also gives the arrival on the wall clock (``arrived``).
+source also gives the arrival on the monotonic clock (``arrived``: time as it passes, whatever
+the system clock is set to).
 
 Checks, in order, each rejection counted by its reason: non-finite values; a quaternion whose
 norm is off 1 by more than :data:`QUATERNION_TOLERANCE` (closer ones are renormalised); a

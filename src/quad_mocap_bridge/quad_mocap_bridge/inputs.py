@@ -121,9 +121,12 @@ class UdpInput:
         flood; hand the socket back to the watcher once it is empty."""
         clock = self.node.get_clock()
         # Kernel stamps are on the system clock; simulation time is shifted to it, and the
-        # wall-clock arrival is kept beside (the frame numbering and the future check use it).
+        # arrival on the monotonic clock is kept beside (the frame numbering and the future
+        # check judge elapsed time by it: a step of the system clock is no time passing).
         sim = clock.ros_time_is_active
-        shift = clock.now().nanoseconds - time.time_ns() if sim else 0
+        real = time.time_ns()
+        shift = clock.now().nanoseconds - real if sim else 0
+        to_monotonic = time.monotonic_ns() - real
         latency_ns = round(self.node.cfg.latency_s * 1e9)
         recvmsg, handle = self.sock.recvmsg, self.handle
         for _ in range(DRAIN_BATCH):
@@ -138,7 +141,7 @@ class UdpInput:
                 return
             arrived = kernel_stamp_ns(ancillary) or time.time_ns()
             handle(datagram, source[0], max(arrived + shift, 0), latency_ns,
-                   arrived if sim else None)
+                   arrived + to_monotonic if sim else None)
         self._wake()
 
     def handle(self, datagram: bytes, host: str, received_ns: int, latency_ns: int = 0,

@@ -171,8 +171,8 @@ class ViconReceiver:
     def receive(self, datagram: bytes, source: str, received_ns: int, latency_ns: int = 0,
                 arrived_ns: int | None = None) -> Received:
         """What one datagram from IP ``source``, received at ``received_ns``, brings. The
-        frame numbering is judged on ``arrived_ns``, the wall clock, where ``received_ns`` is
-        simulation time (which moves in /clock steps, at its own rate)."""
+        frame numbering is judged on ``arrived_ns``, the monotonic clock, where ``received_ns``
+        is simulation time (which moves in /clock steps, at its own rate)."""
         if not self.allowed(source):
             known = source in self.refused or len(self.refused) < MAX_SOURCES
             self.refused[source if known else 'other'] += 1
