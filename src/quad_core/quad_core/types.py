@@ -61,6 +61,9 @@ COMMAND = np.dtype([
 #: voltages; the attitude stage's torques with the converter's thrust; the converter's attitude
 #: setpoint and thrust; the attitude stage's body-rate setpoint and the thrust.
 OUTPUT_LEVELS = ('voltages', 'thrust_torques', 'attitude_thrust', 'rates_thrust')
+#: The flight manager's states (``quad_smc.flight.FlightState``), as ``/quad_smc/flight_state``
+#: carries them.
+FLIGHT_STATES = ('disarmed', 'armed', 'takeoff', 'mission', 'hold', 'land')
 
 
 def records(dtype: np.dtype, n: int) -> np.ndarray:

@@ -32,21 +32,16 @@ from numba import njit, prange
 
 from quad_core.config import spec
 from quad_core.jit import serial_and_parallel
-from quad_core.types import VehicleState
+from quad_core.types import FLIGHT_STATES, VehicleState
 from quad_smc.trajectory import Trajectory
 
 F8 = np.float64
 
 
 class FlightState(enum.Enum):
-    """Where the vehicle is in its flight."""
+    """Where the vehicle is in its flight (the words of the wire contract)."""
 
-    DISARMED = 'disarmed'
-    ARMED = 'armed'
-    TAKEOFF = 'takeoff'
-    MISSION = 'mission'
-    HOLD = 'hold'
-    LAND = 'land'
+    DISARMED, ARMED, TAKEOFF, MISSION, HOLD, LAND = FLIGHT_STATES
 
 
 #: The states by their code in :data:`MEMORY` ``state``.
