@@ -1,0 +1,241 @@
+"""The wire contract (quad_core.wire): the table, the codecs both ways, strict decoding. Pure: no
+ROS graph (rclpy messages are built without rclpy.init)."""
+
+from __future__ import annotations
+
+import re
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from rclpy.qos import QoSProfile
+
+from quad_core import wire
+from quad_core.types import FLIGHT_STATES, OUTPUT_LEVELS
+from quad_core.wire import WireError
+from quad_tools.scenario import DEFAULT_TOPICS
+
+#: Kinds without codecs: a Path is built pose by pose (the pose kind), diagnostics are free text.
+NO_CODEC = ('path', 'diagnostics')
+RNG = np.random.default_rng(7)
+STAMP_S = 1234.567891234
+pytestmark = pytest.mark.filterwarnings('ignore:module .sre_:DeprecationWarning')
+
+
+def unit(n: int = 4) -> np.ndarray:
+    q = RNG.normal(size=n)
+    return q / np.linalg.norm(q)
+
+
+# --- the table ---------------------------------------------------------------------------------
+
+def test_every_topic_has_a_type_a_qos_and_nodes_at_its_ends():
+    nodes = {*wire.SUITE_NODES, wire.REPLAY_NODE}
+    assert len(wire.TOPICS) == len({t.name for t in wire.TOPICS.values()})
+    for t in wire.TOPICS.values():
+        assert re.fullmatch(r'[a-z_]+_msgs/msg/[A-Za-z0-9]+', t.type_name), t.name
+        assert t.qos in wire.QOS_ROLES, t.name
+        profile = wire.qos_of(t, wire.SENSOR_QOS['reliable'])
+        assert isinstance(profile, QoSProfile)
+        assert t.frame in (None, wire.WORLD, wire.BODY) and t.child_frame in (None, wire.BODY)
+        assert set(t.publishers) <= nodes and set(t.subscribers) <= nodes, t.name
+        assert t.meaning and t.name.startswith('/')
+        assert t.kind in (*NO_CODEC, *wire.WORDS) or hasattr(wire, f'decode_{t.kind}'), t.name
+
+
+def test_every_topic_constant_of_the_module_is_in_the_table():
+    constants = [v for v in vars(wire).values() if isinstance(v, wire.Topic)]
+    assert {id(v) for v in constants} == {id(v) for v in wire.TOPICS.values()}
+
+
+def test_endpoints_take_the_contracts_type_name_and_qos():
+    calls = []
+    node = SimpleNamespace(create_publisher=lambda *a, **k: calls.append(a),
+                           create_subscription=lambda *a, **k: calls.append(a))
+    wire.advertise(node, wire.MOTOR)
+    wire.subscribe(node, wire.OUTPUT_LEVEL, print, name='/other/level')
+    sensor = wire.SENSOR_QOS['sensor_data']
+    wire.advertise(node, wire.MOCAP, sensor, name=wire.mocap_topic('lid'))
+    assert calls == [(wire.JointState, '/quad_smc/motor_command', wire.RELIABLE),
+                     (wire.String, '/other/level', print, wire.LATCHED),
+                     (wire.PoseStamped, '/vrpn_mocap/lid/pose', sensor)]
+    with pytest.raises(ValueError, match='/quad_sim/imu'):
+        wire.qos_of(wire.IMU)  # a sensor topic takes the node's choice
+    with pytest.raises(ValueError, match='give its name'):
+        wire.advertise(node, wire.MOCAP, sensor)
+    assert wire.ready_topic('quad_smc') == '/quad_smc/ready'
+
+
+def test_the_qos_roles_are_the_profiles_the_suite_always_offered():
+    """Byte-identical bags: the recorder writes the offered QoS into the bag's metadata."""
+    r, latched, shallow = wire.RELIABLE, wire.LATCHED, wire.SHALLOW
+    assert (r.depth, r.reliability.name, r.durability.name) == (1000, 'RELIABLE', 'VOLATILE')
+    assert (latched.depth, latched.reliability.name, latched.durability.name) == (
+        1, 'RELIABLE', 'TRANSIENT_LOCAL')
+    assert (shallow.depth, shallow.reliability.name) == (10, 'RELIABLE')
+    assert wire.SENSOR_QOS['sensor_data'].reliability.name == 'BEST_EFFORT'
+
+
+def test_the_recorded_defaults_are_contract_topics():
+    """quad_tools.scenario stays free of ROS (the headless runner imports it), so its default
+    record list is written out there; every entry must be the contract's."""
+    assert set(DEFAULT_TOPICS) <= {*wire.TOPICS, wire.mocap_topic()}
+
+
+# --- round trips -------------------------------------------------------------------------------
+
+def _exact(a, b) -> None:
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+KINDS = {
+    'pose': (wire.encode_pose, wire.decode_pose, lambda: (RNG.normal(size=3), unit())),
+    'imu': (wire.encode_imu, wire.decode_imu, lambda: (RNG.normal(size=3), RNG.normal(size=3))),
+    'odometry': (wire.encode_odometry, wire.decode_odometry, lambda: (
+        RNG.normal(size=3), unit(), RNG.normal(size=3), RNG.normal(size=3))),
+    'motor': (wire.encode_motor, wire.decode_motor, lambda: (
+        RNG.uniform(0, 11.1, 4), RNG.uniform(0, 900, 4))),
+    'wrench': (wire.encode_wrench, wire.decode_wrench, lambda: (
+        float(RNG.uniform(0, 40)), RNG.normal(size=3))),
+    'attitude': (wire.encode_attitude, wire.decode_attitude, lambda: (unit(),)),
+    'body_rate': (wire.encode_body_rate, wire.decode_body_rate, lambda: (RNG.normal(size=3),)),
+    'surfaces': (wire.encode_surfaces, wire.decode_surfaces, lambda: (
+        RNG.normal(size=3), RNG.normal(size=3))),
+    'disturbance': (wire.encode_disturbance, wire.decode_disturbance,
+                    lambda: (RNG.normal(size=3),)),
+}
+
+
+def test_every_kind_of_the_table_has_its_codecs_here():
+    kinds = {t.kind for t in wire.TOPICS.values()} - set(NO_CODEC) - set(wire.WORDS) - {'clock'}
+    assert kinds == set(KINDS)
+
+
+@pytest.mark.parametrize('kind', KINDS)
+def test_values_round_trip_exactly(kind):
+    encode, decode, values = KINDS[kind]
+    for _ in range(50):
+        sent = values()
+        msg = encode(STAMP_S, *sent)
+        t, *got = decode(msg)
+        assert wire.stamp_ns(msg.header.stamp) == round(STAMP_S * 1e9)
+        assert t == wire.from_time(wire.to_time(STAMP_S))
+        _exact(got, sent)
+
+
+def test_a_shared_stamp_is_used_as_it_is():
+    stamp = wire.to_time(2.5)
+    msg = wire.encode_motor(stamp, np.ones(4), np.ones(4))
+    assert msg.header.stamp is stamp
+
+
+def test_the_wrench_carries_the_papers_torques_about_the_body_axes():
+    """τ1 is about body y, τ2 about body x (eq. (2), errata item 1)."""
+    msg = wire.encode_wrench(0.0, 20.0, [0.1, 0.2, 0.3])
+    t = msg.wrench.torque
+    assert (msg.wrench.force.z, t.x, t.y, t.z) == (20.0, 0.2, 0.1, 0.3)
+    assert msg.header.frame_id == 'base_link'
+    np.testing.assert_array_equal(np.array([0.1, 0.2, 0.3])[wire.BODY_XYZ], [t.x, t.y, t.z])
+
+
+def test_state_rows_are_euler_angles_and_rates():
+    msg = wire.encode_odometry(1.0, [1.0, 2.0, 3.0], [1.0, 0.0, 0.0, 0.0], [4.0, 5.0, 6.0],
+                               [0.1, 0.2, 0.3])
+    t, row = wire.decode_state(msg)
+    assert t == 1.0
+    np.testing.assert_array_equal(row, [1, 2, 3, 4, 5, 6, 0, 0, 0, 0.1, 0.2, 0.3])
+
+
+def test_clock_and_words_round_trip():
+    assert wire.decode_clock(wire.encode_clock(STAMP_S)) == wire.from_time(wire.to_time(STAMP_S))
+    for topic, words in ((wire.FLIGHT_STATE, FLIGHT_STATES), (wire.OUTPUT_LEVEL, OUTPUT_LEVELS)):
+        for word in words:
+            assert wire.decode_text(wire.encode_text(word), topic) == word
+    status = 'waiting for /quad_smc/motor_command (1 of 2 subscribers matched)'
+    assert wire.decode_text(wire.encode_text(status), wire.READY) == status
+
+
+def test_joint_states_are_read_by_name():
+    """A JointState pairs names and values by index: any order of the contract's names."""
+    msg = wire.encode_motor(0.0, [1.0, 2.0, 3.0, 4.0], [10.0, 20.0, 30.0, 40.0])
+    msg.name = ['rotor_3', 'rotor_1', 'rotor_4', 'rotor_2']
+    _, voltage, speed = wire.decode_motor(msg)
+    np.testing.assert_array_equal(voltage, [2.0, 4.0, 1.0, 3.0])
+    np.testing.assert_array_equal(speed, [20.0, 40.0, 10.0, 30.0])
+
+
+# --- strict decoding ---------------------------------------------------------------------------
+
+def _motor(**changes):
+    msg = wire.encode_motor(0.0, np.ones(4), np.ones(4))
+    for name, value in changes.items():
+        setattr(msg, name, value)
+    return msg
+
+
+@pytest.mark.parametrize('msg, field', [
+    (_motor(name=['rotor_0', 'rotor_2', 'rotor_3', 'rotor_4']), 'name'),
+    (_motor(name=['rotor_1', 'rotor_1', 'rotor_3', 'rotor_4']), 'name'),
+    (_motor(name=['rotor_1', 'rotor_2', 'rotor_3']), 'name'),
+    (_motor(effort=[1.0, 2.0, 3.0]), 'effort'),
+    (_motor(velocity=[]), 'velocity'),
+])
+def test_a_motor_command_off_the_contract_is_refused(msg, field):
+    with pytest.raises(WireError, match=f'^/quad_smc/motor_command: {field}: '):
+        wire.decode_motor(msg)
+
+
+def test_surfaces_of_another_name_are_refused_naming_it():
+    msg = wire.encode_surfaces(0.0, np.zeros(3), np.zeros(3))
+    msg.name = [*wire.SURFACE_NAMES[:5], 's_yaw']
+    with pytest.raises(WireError, match=r'/quad_smc/sliding_surfaces: name: .*s_yaw'):
+        wire.decode_surfaces(msg)
+
+
+@pytest.mark.parametrize('kind, topic, frame', [
+    ('wrench', wire.WRENCH, 'world'), ('attitude', wire.ATTITUDE, 'base_link'),
+    ('body_rate', wire.BODY_RATE, ''), ('imu', wire.IMU, 'imu_link'),
+    ('pose', wire.MOCAP.renamed('/vrpn_mocap/quad/pose'), 'map'),
+    ('pose', wire.REFERENCE, 'base_link'), ('odometry', wire.TRUTH, 'odom'),
+])
+def test_a_message_in_another_frame_is_refused(kind, topic, frame):
+    encode, decode, values = KINDS[kind]
+    msg = encode(0.0, *values())
+    msg.header.frame_id = frame
+    with pytest.raises(WireError, match=f'^{topic.name}: header.frame_id: expected'):
+        decode(msg, topic)
+
+
+def test_odometry_of_another_child_frame_is_refused():
+    msg = wire.encode_odometry(0.0, np.zeros(3), unit(), np.zeros(3), np.zeros(3))
+    msg.child_frame_id = 'imu'
+    for decode in (wire.decode_odometry, wire.decode_state):
+        with pytest.raises(WireError, match='^/quad_sim/ground_truth: child_frame_id: '):
+            decode(msg)
+
+
+def test_a_frame_the_contract_leaves_free_is_not_checked():
+    msg = wire.encode_pose(0.0, np.zeros(3), unit(), frame='vicon')
+    assert wire.decode_pose(msg, wire.SIM_MOCAP)[0] == 0.0  # any mocap source's world frame
+
+
+def test_a_missing_field_is_named():
+    """A message class without a field the contract reads (a renamed field): the decoder
+    names the topic and the field path, whatever the class (rclpy's, rosbags', this one)."""
+    stamp = SimpleNamespace(sec=1, nanosec=0)
+    renamed = SimpleNamespace(header=SimpleNamespace(stamp=stamp), name=list(wire.ROTOR_NAMES),
+                              efforts=[1.0] * 4, velocity=[1.0] * 4)
+    with pytest.raises(WireError, match=r'^/quad_smc/motor_command: effort: no such field'):
+        wire.decode_motor(renamed)
+    odd = SimpleNamespace(header=SimpleNamespace(stamp=stamp, frame_id='base_link'),
+                          wrench=SimpleNamespace(force=SimpleNamespace(z=1.0)))
+    with pytest.raises(WireError, match=r'^/quad_smc/wrench: wrench.torque.x: no such field'):
+        wire.decode_wrench(odd)
+
+
+def test_a_word_off_the_contract_is_refused():
+    with pytest.raises(WireError, match="^/quad_smc/output_level: data: expected one of"):
+        wire.decode_text(wire.encode_text('torques'), wire.OUTPUT_LEVEL)
+    with pytest.raises(WireError, match='^/quad_smc/flight_state: data: '):
+        wire.decode_text(wire.encode_text('flying'), wire.FLIGHT_STATE)
