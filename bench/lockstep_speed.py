@@ -31,11 +31,12 @@ import time
 from pathlib import Path
 
 import rclpy
-from _common import RELIABLE, executor, host_load, serve_echo
+from _common import executor, host_load, serve_echo
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 
-from quad_core import messages as m
+from quad_core import wire
+from quad_core.wire import RELIABLE
 from quad_tools.fly import fly, node_env
 from quad_tools.scenario import load_scenario
 
@@ -57,7 +58,7 @@ def ping_pong(count: int, env: dict[str, str], events: bool) -> float:
     pub = node.create_publisher(Odometry, '/ping', RELIABLE)
     got: list[int] = []
     pongs = node.create_subscription(
-        JointState, '/pong', lambda msg: got.append(m.stamp_ns(msg.header.stamp)), RELIABLE)
+        JointState, '/pong', lambda msg: got.append(wire.stamp_ns(msg.header.stamp)), RELIABLE)
     spinner = executor(events)
     spinner.add_node(node)
     try:
@@ -65,9 +66,9 @@ def ping_pong(count: int, env: dict[str, str], events: bool) -> float:
             spinner.spin_once(timeout_sec=0.05)
         start = time.perf_counter()
         for k in range(count):
-            msg = m.odometry_msg(k * PERIOD_S, ZERO, IDENTITY, ZERO, ZERO)
+            msg = wire.encode_odometry(k * PERIOD_S, ZERO, IDENTITY, ZERO, ZERO)
             pub.publish(msg)
-            want = m.stamp_ns(msg.header.stamp)
+            want = wire.stamp_ns(msg.header.stamp)
             while not got or got[-1] != want:
                 spinner.spin_once(timeout_sec=1.0)
         return count / (time.perf_counter() - start)

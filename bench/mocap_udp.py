@@ -41,18 +41,16 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from _common import host_load
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
-from quad_core import messages as m
+from quad_core import wire
 from quad_core.vicon_stream import ViconObject, encode
 from quad_mocap_bridge.conditioning import REJECTIONS
 from quad_tools.fly import node_env
 
-TOPIC = '/vrpn_mocap/quad/pose'
+TOPIC = wire.mocap_topic()
 BARE_TOPIC = '/bench/bare/pose'
 BARE_RELAY = r"""
 import socket, sys, time
@@ -113,27 +111,25 @@ class Probe:
         self.udp_counts: list[tuple[float, int]] = []  # (bridge clock s, packets)
         #: The bridge's last diagnostics, by status (body or 'udp').
         self.status: dict[str, dict[str, str]] = {}
-        for topic in self.received:
-            self.node.create_subscription(PoseStamped, topic,
-                                          lambda msg, t=topic: self._on_pose(t, msg),
-                                          qos_profile_sensor_data)
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag,
-                                      QoSProfile(depth=100,
-                                                 reliability=ReliabilityPolicy.RELIABLE))
+        for topic in self.received:  # the bare relay's poses are of the same kind
+            wire.subscribe(self.node, wire.MOCAP, lambda msg, t=topic: self._on_pose(t, msg),
+                           qos_profile_sensor_data, name=topic)
+        wire.subscribe(self.node, wire.DIAGNOSTICS, self._on_diag,
+                       qos=QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self.executor.spin, daemon=True)
         self._thread.start()
 
-    def _on_pose(self, topic: str, msg: PoseStamped) -> None:
+    def _on_pose(self, topic: str, msg: object) -> None:
         self.received[topic][round(msg.pose.position.x * 1e3)] = time.monotonic_ns()
 
-    def _on_diag(self, msg: DiagnosticArray) -> None:
+    def _on_diag(self, msg: object) -> None:
         for status in msg.status:
             values = {kv.key: kv.value for kv in status.values}
             self.status[status.name.split(': ')[-1]] = values
             if status.name.endswith(': udp'):
-                self.udp_counts.append((m.stamp_ns(msg.header.stamp) * 1e-9,
+                self.udp_counts.append((wire.stamp_ns(msg.header.stamp) * 1e-9,
                                         int(values['packets'])))
 
     def close(self) -> None:
@@ -350,7 +346,7 @@ def replay_part(args: argparse.Namespace) -> None:
             while not node.input.done:
                 executor.spin_once(timeout_sec=0.01)
             replay_s = time.perf_counter() - start
-            msg = m.pose_msg(0.0, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0])
+            msg = wire.encode_pose(0.0, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0])
             start = time.perf_counter()
             pub = node.track('quad').pub
             for _ in range(args.frames):

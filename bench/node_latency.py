@@ -33,16 +33,15 @@ from pathlib import Path
 import numpy as np
 import rclpy
 import yaml
-from _common import RELIABLE, serve_echo
-from geometry_msgs.msg import PoseStamped
-from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import Imu, JointState
+from _common import serve_echo
 
-from quad_core import messages as m
+from quad_core import wire
 from quad_tools.fly import executable, node_env
 from quad_tools.wiring import NodeSpec, params_file
 
 PERIOD_S = 1e-3
+#: The sensor topics as in real time.
+SENSOR_DATA = wire.SENSOR_QOS['sensor_data']
 POSE_EVERY = 10
 SCENARIO = {
     'airframe': 'paper_table1', 'controller': 'paper_robust', 'duration_s': 3600.0,
@@ -54,10 +53,8 @@ SCENARIO = {
 
 def echo_main() -> None:
     """The bare echo node: each IMU sample answered at once with its stamp."""
-    serve_echo('bare_echo', Imu, '/quad_sim/imu', qos_profile_sensor_data,
-               '/quad_smc/motor_command',
-               lambda: JointState(name=['rotor_1', 'rotor_2', 'rotor_3', 'rotor_4'],
-                                  effort=[0.0] * 4, velocity=[0.0] * 4))
+    serve_echo('bare_echo', wire.IMU.type, wire.IMU.name, SENSOR_DATA, wire.MOTOR.name,
+               lambda: wire.encode_motor(0.0, np.zeros(4), np.zeros(4)))
 
 
 class Driver:
@@ -65,24 +62,22 @@ class Driver:
 
     def __init__(self) -> None:
         self.node = rclpy.create_node('latency_driver')
-        self.pub_imu = self.node.create_publisher(Imu, '/quad_sim/imu', qos_profile_sensor_data)
-        self.pub_pose = self.node.create_publisher(PoseStamped, '/vrpn_mocap/quad/pose',
-                                                   qos_profile_sensor_data)
+        self.pub_imu = wire.advertise(self.node, wire.IMU, SENSOR_DATA)
+        self.pub_pose = wire.advertise(self.node, wire.MOCAP, SENSOR_DATA, name=wire.mocap_topic())
         self.answered: dict[int, float] = {}
-        self.node.create_subscription(JointState, '/quad_smc/motor_command', self._on_command,
-                                      RELIABLE)
+        wire.subscribe(self.node, wire.MOTOR, self._on_command)
         self.executor = rclpy.executors.SingleThreadedExecutor()
         self.executor.add_node(self.node)
 
-    def _on_command(self, msg: JointState, info: dict) -> None:
+    def _on_command(self, msg: object, info: dict) -> None:
         # The middleware's arrival time, not when this busy loop got round to it.
-        self.answered.setdefault(m.stamp_ns(msg.header.stamp),
+        self.answered.setdefault(wire.stamp_ns(msg.header.stamp),
                                  info['received_timestamp'] * 1e-9)
 
     def wait_for_peer(self) -> None:
         deadline = time.monotonic() + 60
         while (self.pub_imu.get_subscription_count() == 0
-               or self.node.count_publishers('/quad_smc/motor_command') == 0):
+               or self.node.count_publishers(wire.MOTOR.name) == 0):
             self.executor.spin_once(timeout_sec=0.05)
             if time.monotonic() > deadline:
                 sys.exit('the node under test did not come up')
@@ -98,10 +93,10 @@ class Driver:
                 self.executor.spin_once(timeout_sec=max(0.0, deadline - now))
             t = k * PERIOD_S
             if k % POSE_EVERY == 0:
-                self.pub_pose.publish(m.pose_msg(t, np.array([0.0, 0.0, 1.0]),
-                                                 np.array([1.0, 0.0, 0.0, 0.0])))
+                self.pub_pose.publish(wire.encode_pose(t, np.array([0.0, 0.0, 1.0]),
+                                                       np.array([1.0, 0.0, 0.0, 0.0])))
             sent[k] = time.time()  # the clock of the arrival times
-            self.pub_imu.publish(m.imu_msg(t, np.zeros(3), np.array([0.0, 0.0, 9.81])))
+            self.pub_imu.publish(wire.encode_imu(t, np.zeros(3), np.array([0.0, 0.0, 9.81])))
         end = time.perf_counter() + 0.5
         while time.perf_counter() < end:
             self.executor.spin_once(timeout_sec=0.01)

@@ -19,10 +19,9 @@ import pytest
 import test_bridge_node as tb
 from geometry_msgs.msg import PoseStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from rosgraph_msgs.msg import Clock
 from test_bridge_node import START_S, Probe, kill, params, start_bridge, stop, wait_for_bridge
 
-from quad_core import messages as m
+from quad_core import wire
 from quad_core.vicon_stream import ViconObject, encode, object_of
 from quad_mocap_bridge import sources
 from quad_mocap_bridge.replay import span_ns
@@ -47,8 +46,8 @@ def listen(probe: Probe, body: str) -> list[PoseStamped]:
     got: list[PoseStamped] = []
     # Best effort like SensorDataQoS, but deep: a busy machine can stall this test process
     # longer than 5 poses, and what is checked is what the bridge sent.
-    probe.node.create_subscription(PoseStamped, f'/vrpn_mocap/{body}/pose', got.append,
-                                   DEEP_BEST_EFFORT)
+    wire.subscribe(probe.node, wire.MOCAP, got.append, qos=DEEP_BEST_EFFORT,
+                   name=wire.mocap_topic(body))
     return got
 
 
@@ -65,8 +64,8 @@ def last_status(probe: Probe, name: str) -> dict:
 
 def poses_of(msgs: list[PoseStamped]) -> tuple[np.ndarray, np.ndarray]:
     """(stamps ns, rows of position and quaternion w, x, y, z)."""
-    stamps = np.array([m.stamp_ns(p.header.stamp) for p in msgs], dtype=np.int64)
-    rows = np.array([np.concatenate(m.from_pose(p)[1:]) for p in msgs])
+    stamps = np.array([wire.stamp_ns(p.header.stamp) for p in msgs], dtype=np.int64)
+    rows = np.array([np.concatenate(wire.decode_pose(p)[1:]) for p in msgs])
     return stamps, rows
 
 
@@ -158,16 +157,16 @@ def test_replayed_csv_and_the_same_data_over_udp_publish_the_same_poses(tmp_path
                                           'udp.repeat_is_occlusion': 'false',
                                           'udp.bodies': ['lid']}))
     udp_quad, udp_lid = listen(probe, 'quad'), listen(probe, 'lid')
-    clock = probe.node.create_publisher(Clock, '/clock', 10)
+    clock = wire.advertise(probe.node, wire.CLOCK)
     out = sender()
     try:
         wait_for_bridge(probe, 'quad')
-        assert probe.spin_until(lambda: probe.node.count_publishers('/vrpn_mocap/lid/pose') > 0,
+        assert probe.spin_until(lambda: probe.node.count_publishers(wire.mocap_topic('lid')) > 0,
                                 START_S)  # udp.bodies: published from the start
         assert probe.spin_until(lambda: clock.get_subscription_count() > 0, START_S)
         probe.spin_until(lambda: False, 0.5)
         for frame in rec.frames:
-            clock.publish(Clock(clock=m.to_time(frame.frame_number * 0.01)))
+            clock.publish(wire.encode_clock(frame.frame_number * 0.01))
             objects = [object_of(p.body, p.position, p.quaternion) for p in frame.poses]
             out.sendto(encode(frame.frame_number, objects), ('127.0.0.1', port))
             probe.spin_until(lambda: False, 0.01)
@@ -197,7 +196,7 @@ def test_replay_publishes_every_body_from_the_start_and_waits_for_each(tmp_path,
     quad = listen(probe, 'quad')
     try:
         # The file's other body has its publisher before its first pose, so a subscriber can match.
-        assert probe.spin_until(lambda: probe.node.count_publishers('/vrpn_mocap/lid/pose') > 0,
+        assert probe.spin_until(lambda: probe.node.count_publishers(wire.mocap_topic('lid')) > 0,
                                 START_S), 'no publisher for lid'
         assert probe.spin_until(lambda: last_status(probe, 'replay'), 10.0)
         probe.spin_until(lambda: False, 1.0)
@@ -219,10 +218,9 @@ def test_replay_at_recorded_timing_looped_and_a_bad_file_refused(tmp_path, env, 
                                        **{'replay.path': str(csv), 'replay.rate_factor': 0.25,
                                           'replay.loop': 'true'}))
     arrived: list[float] = []
-    probe.node.create_subscription(PoseStamped, '/vrpn_mocap/vicon0/pose',
-                                   lambda msg: (probe.poses.append(msg),
-                                                arrived.append(time.monotonic())),
-                                   qos_profile_sensor_data)
+    wire.subscribe(probe.node, wire.MOCAP, lambda msg: (probe.poses.append(msg),
+                                                        arrived.append(time.monotonic())),
+                   qos_profile_sensor_data, name=wire.mocap_topic('vicon0'))
     try:
         wait_for_bridge(probe, 'vicon0')
         assert probe.spin_until(lambda: len(probe.poses) >= 25, 10.0)
@@ -230,7 +228,7 @@ def test_replay_at_recorded_timing_looped_and_a_bad_file_refused(tmp_path, env, 
     finally:
         kill(bridge)
     assert code == 0, err
-    stamps = [m.stamp_ns(p.header.stamp) for p in probe.poses]
+    stamps = [wire.stamp_ns(p.header.stamp) for p in probe.poses]
     rec = sources.read(csv)
     file_stamps, span = [f.t_ns for f in rec.frames], span_ns(rec)
     # The first loop may go out before this subscriber matched: find the start of a loop.
@@ -369,7 +367,7 @@ def test_udp_faults_leave_the_genuine_stream_flowing(tmp_path, env, probe, body)
     matched = [next(i for i, e in enumerate(expected) if np.allclose(r, e, rtol=0, atol=1e-9))
                for r in rows]
     assert len(got) >= ticks // 2 and matched == sorted(set(matched))
-    stamps = [m.stamp_ns(p.header.stamp) for p in got]
+    stamps = [wire.stamp_ns(p.header.stamp) for p in got]
     assert all(b > a for a, b in zip(stamps, stamps[1:]))
     assert not [t for t in topics if t.startswith(('/vrpn_mocap/k', '/vrpn_mocap/n'))]
     assert 'further ahead than the receive clock allows' in err and 'restarted' in err
@@ -459,18 +457,18 @@ def test_on_simulation_time_a_lagging_clock_refuses_no_genuine_frame(env, probe,
                                            'udp.address': '127.0.0.1', 'udp.port': port,
                                            'udp.allow': "['127.0.0.1']", 'udp.stamp': 'frame',
                                            'udp.frame_period_s': 0.002}))
-    clock = probe.node.create_publisher(Clock, '/clock', 10)
+    clock = wire.advertise(probe.node, wire.CLOCK)
     out = sender()
     q = (1.0, 0.0, 0.0, 0.0)
     try:
         wait_for_bridge(probe, body)
         probe.spin_until(lambda: clock.get_subscription_count() > 0, START_S)
-        clock.publish(Clock(clock=m.to_time(9.8)))
+        clock.publish(wire.encode_clock(9.8))
         probe.spin_until(lambda: False, 0.5)
         for k in range(frames):  # 100 Hz poses, every 5th frame of 2 ms
             t = 10.0 + 0.01 * k
             if k % 10 == 0:
-                clock.publish(Clock(clock=m.to_time(t - 0.1)))
+                clock.publish(wire.encode_clock(t - 0.1))
             out.sendto(encode(5000 + 5 * k, [object_of(body, helix(t), q)]), ('127.0.0.1', port))
             if k == 100:
                 out.sendto(encode(5000 + 5 * k + 1_800_000, [object_of(body, helix(t), q)]),

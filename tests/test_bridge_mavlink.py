@@ -19,27 +19,21 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped, QuaternionStamped, Vector3Stamped, WrenchStamped
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from sensor_msgs.msg import JointState
-from std_msgs.msg import String
 
-from quad_core import messages as m
+from quad_core import wire
 from quad_core.airframe import load_airframe
 from quad_core.rotation import quat_from_euler
 
 ROOT = Path(__file__).resolve().parents[1]
 PEER = ROOT / 'src/quad_mocap_bridge/test/mavlink_peer.py'
 BRIDGE = 'quad_mocap_bridge'
-RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+SENSOR_DATA = wire.SENSOR_QOS['sensor_data']
 F32 = 1e-6
 LATENCY_NS = 10_000_000
 pytestmark = pytest.mark.filterwarnings('ignore:module .sre_:DeprecationWarning')
@@ -156,14 +150,14 @@ def _fly_live(node: Node, executor: SingleThreadedExecutor, bridge: subprocess.P
     peer's result)."""
     statuses: list[dict] = []
 
-    def on_diagnostics(msg: DiagnosticArray) -> None:
+    def on_diagnostics(msg: object) -> None:
         statuses.extend({'name': s.name, 'level': s.level, 'message': s.message,
                          **{kv.key: kv.value for kv in s.values}} for s in msg.status)
 
-    node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, RELIABLE)
-    poses = node.create_publisher(PoseStamped, '/quad_sim/mocap/pose', qos_profile_sensor_data)
-    wrench = node.create_publisher(WrenchStamped, '/quad_smc/wrench', RELIABLE)
-    attitude = node.create_publisher(QuaternionStamped, '/quad_smc/attitude_setpoint', RELIABLE)
+    wire.subscribe(node, wire.DIAGNOSTICS, on_diagnostics, qos=wire.RELIABLE)
+    poses = wire.advertise(node, wire.SIM_MOCAP, SENSOR_DATA)
+    wrench = wire.advertise(node, wire.WRENCH)
+    attitude = wire.advertise(node, wire.ATTITUDE)
     announce(node, 'attitude_thrust')
     frame = load_airframe('paper_table1')
     p = frame.propulsion
@@ -190,16 +184,11 @@ def _fly_live(node: Node, executor: SingleThreadedExecutor, bridge: subprocess.P
         # system's capture stamp is
         wall, mono = node.get_clock().now().nanoseconds, time.monotonic_ns()
         captured.append(mono - LATENCY_NS)
-        poses.publish(m.pose_msg((wall - LATENCY_NS) * 1e-9, [1.0 + 0.01 * k, 2.0, 3.0],
-                                 q_pose))
-        sp = QuaternionStamped()
-        sp.header.stamp = m.to_time(t)
-        o = sp.quaternion
-        o.w, o.x, o.y, o.z = q_set
-        thrust = WrenchStamped()
-        thrust.header.stamp, thrust.wrench.force.z = m.to_time(t), 0.5 * f_max
-        attitude.publish(sp)  # before its thrust: the bridge pairs them by stamp
-        wrench.publish(thrust)
+        poses.publish(wire.encode_pose((wall - LATENCY_NS) * 1e-9, [1.0 + 0.01 * k, 2.0, 3.0],
+                                       q_pose))
+        # before its thrust: the bridge pairs them by stamp
+        attitude.publish(wire.encode_attitude(t, q_set))
+        wrench.publish(wire.encode_wrench(t, 0.5 * f_max, np.zeros(3)))
         spin(0.01)
     def final() -> bool:
         """The stream has stopped (no setpoint for 0.2 s), and a report came after: its
@@ -216,8 +205,8 @@ def _fly_live(node: Node, executor: SingleThreadedExecutor, bridge: subprocess.P
 
 def announce(node: Node, level: str):
     """The controller's output level, latched as smc_node publishes it."""
-    pub = node.create_publisher(String, '/quad_smc/output_level', LATCHED)
-    pub.publish(String(data=level))
+    pub = wire.advertise(node, wire.OUTPUT_LEVEL)
+    pub.publish(wire.encode_text(level))
     return pub
 
 
@@ -270,10 +259,11 @@ def test_a_replayed_file_of_another_body_and_epoch_goes_out_on_the_link_clock(tm
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     received, statuses = [], {}
     with probe(env, 'mavlink_replay_probe', bridge, peer) as (node, executor):
-        node.create_subscription(PoseStamped, f'/vrpn_mocap/{body}/pose', received.append,
-                                 qos_profile_sensor_data)
-        node.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: statuses.update(
-            {s.name: {kv.key: kv.value for kv in s.values} for s in msg.status}), RELIABLE)
+        wire.subscribe(node, wire.MOCAP, received.append, SENSOR_DATA,
+                       name=wire.mocap_topic(body))
+        wire.subscribe(node, wire.DIAGNOSTICS, lambda msg: statuses.update(
+            {s.name: {kv.key: kv.value for kv in s.values} for s in msg.status}),
+                       qos=wire.RELIABLE)
         deadline = time.monotonic() + 60.0
         while statuses.get(f'{BRIDGE}: replay', {}).get('done') != 'True':
             assert time.monotonic() < deadline and bridge.poll() is None, statuses
@@ -363,9 +353,9 @@ def _fly_level(node: Node, executor: SingleThreadedExecutor, bridge: subprocess.
     """Announce ``level``, then 1 s of its setpoints at 100 Hz, another level announced half
     way; (the link's diagnostics, the bridge's stderr, the peer's result)."""
     statuses: list[dict] = []
-    node.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: statuses.extend(
+    wire.subscribe(node, wire.DIAGNOSTICS, lambda msg: statuses.extend(
         {'message': s.message, **{kv.key: kv.value for kv in s.values}} for s in msg.status
-        if s.name == f'{BRIDGE}: mavlink'), RELIABLE)
+        if s.name == f'{BRIDGE}: mavlink'), qos=wire.RELIABLE)
     deadline = time.monotonic() + 60.0  # only a bound for a bridge that never reports
     while not statuses:  # before the level: the bridge says it waits for one
         assert bridge.poll() is None and time.monotonic() < deadline, bridge.communicate()
@@ -374,10 +364,8 @@ def _fly_level(node: Node, executor: SingleThreadedExecutor, bridge: subprocess.
     frame = load_airframe('paper_table1')
     p = frame.propulsion
     f_max = 4 * p.thrust_coefficient * (p.kv_rad_s_per_v * p.voltage_max_v) ** 2
-    pubs = {'motor': node.create_publisher(JointState, '/quad_smc/motor_command', RELIABLE),
-            'wrench': node.create_publisher(WrenchStamped, '/quad_smc/wrench', RELIABLE),
-            'rates': node.create_publisher(Vector3Stamped, '/quad_smc/body_rate_setpoint',
-                                           RELIABLE)}
+    pubs = {'motor': wire.advertise(node, wire.MOTOR), 'wrench': wire.advertise(node, wire.WRENCH),
+            'rates': wire.advertise(node, wire.BODY_RATE)}
     needed = {'voltages': ['motor'], 'thrust_torques': ['wrench'],
               'rates_thrust': ['wrench', 'rates']}[level]
 
@@ -393,29 +381,24 @@ def _fly_level(node: Node, executor: SingleThreadedExecutor, bridge: subprocess.
     assert all(pubs[n].get_subscription_count() == 0 for n in pubs if n not in needed)
     spin(0.3)
     for k in range(100):
-        stamp, hostile = m.to_time(1000.0 + 0.01 * k), k == 30
+        stamp, hostile = wire.to_time(1000.0 + 0.01 * k), k == 30
         if level == 'voltages':
-            motor = m.motor_msg(1000.0 + 0.01 * k, VOLTAGES, [0.0] * 4)
+            motor = wire.encode_motor(stamp, VOLTAGES, [0.0] * 4)
             if hostile:
                 motor.name[0] = 'rotor_0'
             pubs['motor'].publish(motor)
         else:
-            wrench = WrenchStamped()
-            wrench.header.stamp, wrench.wrench.force.z = stamp, 0.5 * f_max
-            t = wrench.wrench.torque
-            t.x, t.y, t.z = TORQUE
+            tau = np.array(TORQUE)[wire.BODY_XYZ]  # the paper's (τ1, τ2, τ3)
             if hostile and level == 'thrust_torques':
-                t.y = math.nan
+                tau[0] = math.nan  # about body y
             if level == 'rates_thrust':  # before its thrust: paired by stamp
-                rates = Vector3Stamped()
-                rates.header.stamp = stamp
-                rates.vector.x, rates.vector.y, rates.vector.z = BODY_RATES
+                rates = np.array(BODY_RATES)
                 if hostile:
-                    rates.vector.z = 100.0
-                pubs['rates'].publish(rates)
-            pubs['wrench'].publish(wrench)
+                    rates[2] = 100.0
+                pubs['rates'].publish(wire.encode_body_rate(stamp, rates))
+            pubs['wrench'].publish(wire.encode_wrench(stamp, 0.5 * f_max, tau))
         if k == 50:
-            announcer.publish(String(data='attitude_thrust'))
+            announcer.publish(wire.encode_text('attitude_thrust'))
         spin(0.01)
     first = None
     while first is None or first + 1 >= len(statuses):  # stopped, and a report after that

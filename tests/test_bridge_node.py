@@ -35,9 +35,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.serialization import serialize_message
-from rosgraph_msgs.msg import Clock
 
-from quad_core import messages as m
+from quad_core import wire
 from quad_mocap_bridge.bridge_node import PoseWire
 
 PUBLISHER = r'''
@@ -154,11 +153,10 @@ def probe(domain: int, body: str, monkeypatch) -> Iterator[Probe]:
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     p = Probe(node, executor)
-    node.create_subscription(PoseStamped, f'/vrpn_mocap/{body}/pose', p.poses.append,
-                             qos_profile_sensor_data)
-    node.create_subscription(DiagnosticArray, '/diagnostics',
-                             lambda msg: _on_diagnostics(p, msg),
-                             QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
+    wire.subscribe(node, wire.MOCAP, p.poses.append, qos_profile_sensor_data,
+                   name=wire.mocap_topic(body))
+    wire.subscribe(node, wire.DIAGNOSTICS, lambda msg: _on_diagnostics(p, msg),
+                   qos=QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
     try:
         yield p
     finally:
@@ -198,7 +196,7 @@ def kill(*procs: subprocess.Popen) -> None:
 
 
 def wait_for_bridge(probe: Probe, body: str) -> None:
-    topic = f'/vrpn_mocap/{body}/pose'
+    topic = wire.mocap_topic(body)
     assert probe.spin_until(lambda: probe.node.count_publishers(topic) > 0, START_S), \
         'the bridge never came up'
 
@@ -211,7 +209,7 @@ def test_good_poses_out_unchanged_rejections_counted(tmp_path, env, probe, body)
     source = None
     try:
         wait_for_bridge(probe, body)
-        source = subprocess.Popen([sys.executable, str(script), '/quad_sim/mocap/pose',
+        source = subprocess.Popen([sys.executable, str(script), wire.SIM_MOCAP.name,
                                    json.dumps(sent)], env=env, stdout=subprocess.PIPE,
                                   stderr=subprocess.STDOUT, text=True)
         done = lambda: any(s['received'] == str(len(sent)) and s['stale'] == 'True'  # noqa: E731
@@ -223,7 +221,7 @@ def test_good_poses_out_unchanged_rejections_counted(tmp_path, env, probe, body)
     finally:
         kill(bridge, *([source] if source else []))
 
-    got = [(m.stamp_ns(p.header.stamp), p.header.frame_id) for p in probe.poses]
+    got = [(wire.stamp_ns(p.header.stamp), p.header.frame_id) for p in probe.poses]
     expected = [(s[0] * 10**9 + s[1], 'world') for s in (sent[i] for i in good)]
     assert got == expected
     for msg, i in zip(probe.poses, good):
@@ -307,7 +305,7 @@ def test_runtime_set_out_of_range_refused(env, probe, body):
 
 
 def _publish_clock(probe: Probe, pub, t: float) -> None:
-    pub.publish(Clock(clock=m.to_time(t)))
+    pub.publish(wire.encode_clock(t))
     probe.spin_until(lambda: False, 0.01)
 
 
@@ -316,9 +314,8 @@ def test_sim_time_stale_on_the_ros_clock_and_quiet_without_clock(env, probe, bod
     is), and a jump back in time resets the track instead of rejecting every later pose."""
     bridge = start_bridge(env, *params(body=body, use_sim_time='true', stale_timeout_s=0.5,
                                        diagnostics_period_s=0.1))
-    clock = probe.node.create_publisher(Clock, '/clock', 10)
-    poses = probe.node.create_publisher(PoseStamped, '/quad_sim/mocap/pose',
-                                        qos_profile_sensor_data)
+    clock = wire.advertise(probe.node, wire.CLOCK)
+    poses = wire.advertise(probe.node, wire.SIM_MOCAP, qos_profile_sensor_data)
     try:
         wait_for_bridge(probe, body)
         probe.spin_until(lambda: len(probe.status(body)) >= 8, 3.0)  # ~0.8 s with no clock
@@ -328,8 +325,8 @@ def test_sim_time_stale_on_the_ros_clock_and_quiet_without_clock(env, probe, bod
         probe.spin_until(lambda: False, 0.3)  # let the match settle on the bridge's side too
         for k in range(50):  # 0.5 s of lockstep-like traffic at sim t = 100 s
             t = 100.0 + 0.01 * k
-            clock.publish(Clock(clock=m.to_time(t)))
-            poses.publish(m.pose_msg(t, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0]))
+            clock.publish(wire.encode_clock(t))
+            poses.publish(wire.encode_pose(t, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0]))
             probe.spin_until(lambda: False, 0.01)
         for k in range(1, 26):  # the poses stop; the clock runs 2.5 s in ~0.3 s
             _publish_clock(probe, clock, 100.49 + 0.1 * k)
@@ -344,15 +341,15 @@ def test_sim_time_stale_on_the_ros_clock_and_quiet_without_clock(env, probe, bod
         before = len(probe.poses)
         for k in range(1, 6):
             t = 1.0 + 0.01 * k
-            clock.publish(Clock(clock=m.to_time(t)))
-            poses.publish(m.pose_msg(t, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0]))
+            clock.publish(wire.encode_clock(t))
+            poses.publish(wire.encode_pose(t, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0]))
             probe.spin_until(lambda: False, 0.02)
         probe.spin_until(lambda: len(probe.poses) >= before + 5, 2.0)
         code, err = stop(bridge)
     finally:
         kill(bridge)
 
-    stamps = [round(m.from_time(p.header.stamp), 6) for p in probe.poses]
+    stamps = [round(wire.from_time(p.header.stamp), 6) for p in probe.poses]
     assert stamps[:50] == [round(100.0 + 0.01 * k, 6) for k in range(50)]
     assert stamps[50:] == [round(1.0 + 0.01 * k, 6) for k in range(1, 6)]
     assert code == 0, err
@@ -370,6 +367,6 @@ def test_sim_time_stale_on_the_ros_clock_and_quiet_without_clock(env, probe, bod
 def test_pose_wire_is_rclpy_serialisation_byte_for_byte(stamp_ns, xyz, wxyz, frame):
     """The bridge publishes poses as bytes it writes into a template (PoseWire): they must be
     what rclpy serialises for the same message."""
-    msg = m.pose_msg(0.0, xyz, wxyz, frame)
+    msg = wire.encode_pose(0.0, xyz, wxyz, frame)
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 10**9)
     assert PoseWire(frame).encode(stamp_ns, xyz, wxyz) == serialize_message(msg)

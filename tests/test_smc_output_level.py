@@ -11,12 +11,8 @@ import numpy as np
 import pytest
 import rclpy
 import yaml
-from geometry_msgs.msg import Vector3Stamped, WrenchStamped
-from nav_msgs.msg import Odometry
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import String
 
-from quad_core import messages as m
+from quad_core import wire
 from quad_core.rotation import quat_from_euler
 from quad_core.scenario import load_sections
 from quad_smc.flight import FlightConfig, FlightPlan
@@ -28,21 +24,18 @@ from quad_tools.wiring import NodeSpec, params_file
 
 SCENARIO = {'airframe': 'paper_table1', 'controller': 'paper_robust', 'duration_s': 5.0,
             'trajectory': {'type': 'helix'}}
-RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Bounds that only fire on a hang: a node loading (a cold numba cache), an answer.
 LOAD_S, ANSWER_S = 900.0, 60.0
 STEPS = 20
 pytestmark = pytest.mark.filterwarnings('ignore:module .sre_:DeprecationWarning')
 
 
-def truths(start: np.ndarray) -> list[Odometry]:
+def truths(start: np.ndarray) -> list:
     """Ground truth near the helix's start, every value moving, at 500 Hz."""
     out = []
     for k in range(STEPS):
         r = 0.01 * k
-        out.append(m.odometry_msg(0.002 * k, start + [0.05 - r, 0.02, -0.03 + r],
+        out.append(wire.encode_odometry(0.002 * k, start + [0.05 - r, 0.02, -0.03 + r],
                                   quat_from_euler(0.02 + r, -0.01, 0.1 - r),
                                   np.array([0.1, -r, 0.05]), np.array([r, 0.02, -0.01])))
     return out
@@ -65,11 +58,10 @@ def test_rates_thrust_publishes_the_attitude_stages_body_rates_with_the_thrust(t
     executor = rclpy.executors.SingleThreadedExecutor(context=context)
     executor.add_node(node)
     got: dict[str, list] = {'level': [], 'rates': [], 'wrench': []}
-    node.create_subscription(String, '/quad_smc/output_level', got['level'].append, LATCHED)
-    node.create_subscription(Vector3Stamped, '/quad_smc/body_rate_setpoint',
-                             got['rates'].append, RELIABLE)
-    node.create_subscription(WrenchStamped, '/quad_smc/wrench', got['wrench'].append, RELIABLE)
-    truth = node.create_publisher(Odometry, '/quad_sim/ground_truth', RELIABLE)
+    wire.subscribe(node, wire.OUTPUT_LEVEL, got['level'].append)
+    wire.subscribe(node, wire.BODY_RATE, got['rates'].append)
+    wire.subscribe(node, wire.WRENCH, got['wrench'].append)
+    truth = wire.advertise(node, wire.TRUTH)
     smc = load_sections(SmcScenario, scenario)
     sent = truths(Onboard(smc, FlightConfig(), False, FlightPlan()).law.trajectory.sample(
         0.0).position[0])
@@ -92,16 +84,17 @@ def test_rates_thrust_publishes_the_attitude_stages_body_rates_with_the_thrust(t
         node.destroy_node()
         rclpy.try_shutdown(context=context)
 
-    assert [s.data for s in got['level']] == ['rates_thrust']
+    assert [wire.decode_text(s, wire.OUTPUT_LEVEL) for s in got['level']] == ['rates_thrust']
     onboard = Onboard(smc, FlightConfig(), False, FlightPlan(initial_state='mission'))
     onboard.warm_up()
     for msg, rates, wrench in zip(sent, got['rates'], got['wrench']):
         t, state = _truth_state(msg)
         onboard.on_truth(t, state)
         cmd = onboard.step(t).command[0]
-        assert m.stamp_ns(rates.header.stamp) == m.stamp_ns(wrench.header.stamp) == round(t * 1e9)
+        assert wire.stamp_ns(rates.header.stamp) == wire.stamp_ns(wrench.header.stamp) == \
+            round(t * 1e9)
         assert rates.header.frame_id == 'base_link'  # FLU, REP-103
-        v = rates.vector
-        np.testing.assert_allclose([v.x, v.y, v.z], cmd['body_rate'], rtol=1e-12, atol=1e-12)
-        assert wrench.wrench.force.z == cmd['thrust']
+        np.testing.assert_allclose(wire.decode_body_rate(rates)[1], cmd['body_rate'], rtol=1e-12,
+                                   atol=1e-12)
+        assert wire.decode_wrench(wrench)[1] == cmd['thrust']
     assert np.ptp([r.vector.x for r in got['rates']]) > 0.01  # the rates follow the state

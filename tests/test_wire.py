@@ -1,9 +1,12 @@
-"""The wire contract (quad_core.wire): the table, the codecs both ways, strict decoding. Pure: no
-ROS graph (rclpy messages are built without rclpy.init)."""
+"""The wire contract (quad_core.wire): the table, the codecs both ways, strict decoding, and that
+the nodes and the wiring say what the table says. Pure: no ROS graph (rclpy messages are built
+without rclpy.init)."""
 
 from __future__ import annotations
 
+import ast
 import re
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -13,8 +16,10 @@ from rclpy.qos import QoSProfile
 from quad_core import wire
 from quad_core.types import FLIGHT_STATES, OUTPUT_LEVELS
 from quad_core.wire import WireError
-from quad_tools.scenario import DEFAULT_TOPICS
+from quad_tools import wiring
+from quad_tools.scenario import DEFAULT_TOPICS, load_scenario
 
+ROOT = Path(__file__).resolve().parents[1]
 #: Kinds without codecs: a Path is built pose by pose (the pose kind), diagnostics are free text.
 NO_CODEC = ('path', 'diagnostics')
 RNG = np.random.default_rng(7)
@@ -239,3 +244,103 @@ def test_a_word_off_the_contract_is_refused():
         wire.decode_text(wire.encode_text('torques'), wire.OUTPUT_LEVEL)
     with pytest.raises(WireError, match='^/quad_smc/flight_state: data: '):
         wire.decode_text(wire.encode_text('flying'), wire.FLIGHT_STATE)
+
+
+# --- the nodes and the wiring say what the table says ------------------------------------------
+
+def entry(name: str) -> wire.Topic:
+    """The table's topic of a concrete name (``/vrpn_mocap/quad/pose`` is ``<body>``'s)."""
+    for t in wire.TOPICS.values():
+        if re.fullmatch(re.sub(r'<\w+>', r'[A-Za-z_][A-Za-z0-9_]*', t.name), name):
+            return t
+    raise AssertionError(f'{name}: not a topic of the contract')
+
+
+def wirings(tmp_path, monkeypatch) -> list[dict[str, dict]]:
+    """Each node's parameters in the suite's wirings: ideal and realistic sensing, Vicon UDP,
+    real time, and the controller's and the bridge's MAVLink options."""
+    monkeypatch.setenv('QUAD_CONFIG_DIR', str(ROOT / 'config'))
+    out = []
+    for name, lockstep in (('paper_helix', True), ('paper_helix_sensed', True), ('demo', True),
+                           ('demo', False)):
+        scenario, path = load_scenario(name)
+        out.append({s.name: s.params for s in wiring.nodes(scenario, path, tmp_path / 'bag',
+                                                           lockstep)})
+    mavlink = {**out[1]}
+    mavlink['quad_smc'] = {**mavlink['quad_smc'], 'output.level': 'rates_thrust'}
+    mavlink['quad_mocap_bridge'] = {**mavlink['quad_mocap_bridge'], 'mavlink.url': 'udpin:x:1',
+                                    'mavlink.setpoints': True, 'udp.bodies': ['lid']}
+    return [*out, mavlink]
+
+
+def test_the_wirings_topics_are_the_contracts(tmp_path, monkeypatch):
+    """What the wiring says each node publishes is what the table says it publishes (every
+    topic, over the wirings), and what it subscribes to the table lets it."""
+    published = {name: set() for name in wire.SUITE_NODES}
+    for params in wirings(tmp_path, monkeypatch):
+        for name, p in params.items():
+            pubs, subs = wiring._endpoints(name, p)
+            for topic in pubs:
+                assert name in entry(topic).publishers, (name, topic)
+                published[name].add(entry(topic).name)
+            for topic in subs:
+                ends = entry(topic).subscribers
+                assert name == 'recorder' or name in ends, (name, topic)
+    for name, topics in published.items():
+        # Every node's /<node>/ready is quad_core.nodes's, outside the wiring's handshake.
+        assert topics == {t.name for t in wire.TOPICS.values()
+                          if name in t.publishers and t is not wire.READY}, name
+
+
+#: The modules that create a node's endpoints, and whose node they are.
+NODE_MODULES = {'quad_smc/quad_smc/smc_node.py': 'quad_smc',
+                'quad_sim/quad_sim/sim_node.py': 'quad_sim',
+                'quad_sim/quad_sim/vicon_emitter.py': 'quad_sim',
+                'quad_mocap_bridge/quad_mocap_bridge/bridge_node.py': 'quad_mocap_bridge',
+                'quad_mocap_bridge/quad_mocap_bridge/mavlink_output.py': 'quad_mocap_bridge',
+                'quad_tools/quad_tools/replay.py': wire.REPLAY_NODE}
+#: The only direct create_publisher / create_subscription calls: the contract's own, the
+#: counting publisher's, and the recorder's raw subscriptions (any topic it is told).
+DIRECT = {('quad_core/quad_core/wire.py', 'advertise'),
+          ('quad_core/quad_core/wire.py', 'subscribe'),
+          ('quad_core/quad_core/nodes.py', 'create_publisher'),
+          ('quad_tools/quad_tools/recorder_node.py', '_subscribe')}
+
+
+def _sources() -> dict[str, ast.Module]:
+    return {str(p.relative_to(ROOT / 'src')): ast.parse(p.read_text())
+            for p in sorted((ROOT / 'src').glob('*/*/*.py')) if p.parent.name != 'test'}
+
+
+def test_no_endpoint_bypasses_the_contract():
+    """Endpoints are made through wire.advertise / wire.subscribe only, which take a Topic of
+    the table: a new topic has to be written into the contract first."""
+    direct = set()
+    for path, tree in _sources().items():
+        for fn in ast.walk(tree):
+            if not isinstance(fn, ast.FunctionDef):
+                continue
+            for call in ast.walk(fn):
+                if isinstance(call, ast.Call) and isinstance(call.func, ast.Attribute) and \
+                        call.func.attr in ('create_publisher', 'create_subscription'):
+                    direct.add((path, fn.name))
+    assert direct == DIRECT
+
+
+def test_each_node_uses_the_topics_the_contract_gives_it():
+    """The table's topics a node's modules name are topics the table has that node at one end
+    of, and a node module names no topic as a string."""
+    sources = _sources()
+    for path, node in NODE_MODULES.items():
+        tree = sources[path]
+        named = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)
+                 and isinstance(n.value, ast.Name) and n.value.id == 'wire'
+                 and isinstance(getattr(wire, n.attr, None), wire.Topic)}
+        assert named, path
+        for attr in named:
+            topic = getattr(wire, attr)
+            assert node in topic.publishers + topic.subscribers, (path, topic.name)
+        strings = [n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)
+                   and isinstance(n.value, str) and re.fullmatch(r'/[a-z_]+(/[a-z_<>]+)+', n.value)]
+        assert not strings, (path, strings)
+

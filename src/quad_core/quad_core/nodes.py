@@ -1,5 +1,6 @@
 """What every node of the suite shares: its ``main()`` (loading, readiness, signals, a clean
-stop), the QoS of its topics, and taking messages without the executor.
+stop), its sensor QoS choice, and taking messages without the executor (the topics and their QoS
+are the wire contract's, :mod:`quad_core.wire`).
 
 A node's life, as its log tells it:
 
@@ -9,7 +10,7 @@ A node's life, as its log tells it:
 2. ``loaded in X s (numba: N kernels compiled, M loaded from the cache)``;
 3. ``ready``: each publisher named in its ``ready_subscribers`` parameter has matched that many
    subscriptions, and each node named in ``ready_nodes`` says it is ready. Until then the node
-   says what it waits for, on ``~/ready`` (a latched String) and in the log;
+   says what it waits for, on ``~/ready`` (:data:`quad_core.wire.READY`) and in the log;
 4. on SIGINT, SIGTERM or SIGHUP, or when the node ends itself (:meth:`SuiteNode.finish`):
    every reliable message it sent is acknowledged by its subscribers (the recorder) before it
    exits, and it logs ``sent: {topic: count}``; no traceback on a normal stop.
@@ -40,23 +41,15 @@ from rclpy.experimental.events_executor import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
-from std_msgs.msg import String
 
+from quad_core import wire
 from quad_core.config import ConfigError
 
 #: Exit code for bad parameters or a bad scenario file.
 BAD_INPUT = 2
-#: Reliable with a deep history, so that a recorder that lags behind is never starved.
-RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-#: The last message kept for subscribers that come later (states, readiness).
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-#: The ``sensor_qos`` choices: SensorDataQoS in real time, as sensors are; reliable in lockstep,
-#: where every sample must reach the controller and the recorder.
-SENSOR_QOS = {'sensor_data': qos_profile_sensor_data, 'reliable': RELIABLE}
 #: Signals that stop a node as Ctrl-C does.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 #: How often a node still loading says so, and how often a running one looks for a stop.
@@ -131,11 +124,11 @@ class SuiteNode(Node):
         """The QoS of the sensor topics (IMU, mocap poses), from the ``sensor_qos`` parameter:
         ``sensor_data`` (SensorDataQoS, the default) or ``reliable`` (lockstep)."""
         value = self.declare_parameter('sensor_qos', 'sensor_data', ParameterDescriptor(
-            description=f'sensor_qos (one of {", ".join(SENSOR_QOS)})', read_only=True)).value
-        if value not in SENSOR_QOS:
-            raise ConfigError(f'sensor_qos: must be one of {", ".join(SENSOR_QOS)}, '
+            description=f'sensor_qos (one of {", ".join(wire.SENSOR_QOS)})', read_only=True)).value
+        if value not in wire.SENSOR_QOS:
+            raise ConfigError(f'sensor_qos: must be one of {", ".join(wire.SENSOR_QOS)}, '
                               f'got {value!r}')
-        return SENSOR_QOS[value]
+        return wire.SENSOR_QOS[value]
 
 
 def _string_array(node: Node, name: str, text: str) -> list[str]:
@@ -152,10 +145,9 @@ class Readiness:
         self._peers: dict[str, str | None] = {}
         for peer in _string_array(node, 'ready_nodes', 'ready once these nodes say they are'):
             self._peers[peer] = None
-            node.create_subscription(String, f'/{peer}/ready', self._on_peer(peer), LATCHED)
+            wire.subscribe(node, wire.READY, self._on_peer(peer), name=wire.ready_topic(peer))
         self.status = ''
-        self._pub = node.create_publisher(String, '~/ready', LATCHED,
-                                          publisher_class=Publisher)
+        self._pub = wire.advertise(node, wire.READY, name='~/ready', publisher_class=Publisher)
         self._timer = node.create_timer(READY_POLL_S, self._check,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._check()
@@ -175,9 +167,11 @@ class Readiness:
             wanted[topic] = (pubs[topic], int(count))
         return wanted
 
-    def _on_peer(self, peer: str) -> Callable[[String], None]:
-        def update(msg: String) -> None:
-            self._peers[peer] = msg.data
+    def _on_peer(self, peer: str) -> Callable[[Any], None]:
+        topic = wire.READY.renamed(wire.ready_topic(peer))
+
+        def update(msg: Any) -> None:
+            self._peers[peer] = wire.decode_text(msg, topic)
         return update
 
     @property
@@ -198,7 +192,7 @@ class Readiness:
         if status == self.status:
             return
         self.status = status
-        self._pub.publish(String(data=status))
+        self._pub.publish(wire.encode_text(status))
         self.node.get_logger().info(status)
         if not missing:
             self._timer.cancel()

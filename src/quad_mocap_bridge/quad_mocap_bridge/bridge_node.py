@@ -22,6 +22,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
@@ -29,10 +30,9 @@ from rclpy.clock import Clock, ClockType, JumpThreshold, TimeJump
 from rclpy.duration import Duration
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 
-from quad_core import messages as m
+from quad_core import wire
 from quad_core.config import spec
 from quad_core.nodes import SuiteNode, run
 from quad_core.params import declare
@@ -51,7 +51,6 @@ from quad_mocap_bridge.replay import ReplayConfig
 from quad_mocap_bridge.vicon_receiver import UdpConfig
 
 NODE_NAME = 'quad_mocap_bridge'
-DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: Rejection and stale warnings are logged at most this often.
 THROTTLE_S = 1.0
 #: The stream's counters that WARN its status, and how its message words them.
@@ -73,8 +72,8 @@ class BridgeConfig(ConditionerConfig):
     #: Settable while the node runs; the others are read-only.
     RUNTIME = ('max_speed_m_s', 'stale_timeout_s', 'latency_s')
 
-    body: str = spec('quad')
-    input_topic: str = spec('/quad_sim/mocap/pose')
+    body: str = spec(wire.DEFAULT_BODY)
+    input_topic: str = spec(wire.SIM_MOCAP.name)
     #: Empty: ``/vrpn_mocap/<body>/pose``.
     output_topic: str = spec('')
     diagnostics_period_s: float = spec(1.0, low=0.01, high=60.0, unit='s')
@@ -94,7 +93,7 @@ class BridgeConfig(ConditionerConfig):
     @property
     def pose_topic(self) -> str:
         """Where the conditioned poses go."""
-        return self.output_topic or f'/vrpn_mocap/{self.body}/pose'
+        return self.output_topic or wire.mocap_topic(self.body)
 
     def conditioner(self) -> ConditionerConfig:
         """The conditioner's part of the parameters. A replay re-times its stamps (at
@@ -118,7 +117,7 @@ class PoseWire:
     #: Sentinels of position x, y, z and orientation x, y, z, w, in CDR's field order.
     _POSE = (1.25, 2.5, 3.75, 4.125, 5.0625, 6.03125, 7.015625)
 
-    def __init__(self, frame_id: str = m.WORLD) -> None:
+    def __init__(self, frame_id: str = wire.MOCAP.frame) -> None:
         template = PoseStamped()
         template.header.frame_id = frame_id
         template.header.stamp.sec, template.header.stamp.nanosec = self._SEC, self._NSEC
@@ -173,13 +172,14 @@ class BridgeNode(SuiteNode):
         self._since: float | None = None
         #: When each throttled warning was last logged (monotonic s), by key.
         self._warned: dict[str, float] = {}
-        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        self.pub_diag = wire.advertise(self, wire.DIAGNOSTICS)
         self.mavlink = MavlinkOutput.create(self, self.cfg.mavlink)
         #: The udp or replay input; None for the topic.
         self.input: UdpInput | ReplayInput | None = None
+        #: The input topic under the name given, for the errors that name it.
+        self.input_topic = wire.SIM_MOCAP.renamed(self.cfg.input_topic)
         if self.cfg.source == 'topic':
-            self.create_subscription(PoseStamped, self.cfg.input_topic, self._on_pose,
-                                     self.pose_qos)
+            wire.subscribe(self, self.input_topic, self._on_pose, self.pose_qos)
         else:
             self.input = (UdpInput if self.cfg.source == 'udp' else ReplayInput)(self)
         self.add_post_set_parameters_callback(self._on_parameters_set)
@@ -201,8 +201,8 @@ class BridgeNode(SuiteNode):
     def track(self, body: str) -> Track:
         """The track of ``body``, created (with its publisher) on its first pose."""
         if body not in self.tracks:
-            topic = self.cfg.pose_topic if body == self.cfg.body else f'/vrpn_mocap/{body}/pose'
-            pub = self.create_publisher(PoseStamped, topic, self.pose_qos)
+            topic = self.cfg.pose_topic if body == self.cfg.body else wire.mocap_topic(body)
+            pub = wire.advertise(self, wire.MOCAP, self.pose_qos, name=topic)
             self.tracks[body] = Track(body, PoseConditioner(self.cfg.conditioner()), pub)
         return self.tracks[body]
 
@@ -219,10 +219,14 @@ class BridgeNode(SuiteNode):
         ns = clock.now().nanoseconds
         return None if clock.ros_time_is_active and ns == 0 else ns * 1e-9
 
-    def _on_pose(self, msg: PoseStamped) -> None:
-        _, position, quaternion = m.from_pose(msg)
+    def _on_pose(self, msg: Any) -> None:
+        try:
+            _, position, quaternion = wire.decode_pose(msg, self.input_topic)
+        except wire.WireError as exc:
+            why = str(exc)
+            return self.warn('malformed', lambda: f'dropped a malformed pose: {why}')
         clock = self.get_clock()
-        self.on_sample(self.cfg.body, m.stamp_ns(msg.header.stamp), position, quaternion,
+        self.on_sample(self.cfg.body, wire.stamp_ns(msg.header.stamp), position, quaternion,
                        clock.now().nanoseconds,
                        time.time_ns() if clock.ros_time_is_active else None)
 

@@ -8,7 +8,8 @@ stamps onto its own).
 
 With ``mavlink.setpoints`` the bridge forwards the controller's setpoints at the level the
 controller announces on ``/quad_smc/output_level`` (latched: its ``output.level`` parameter,
-the one choice), from these topics, the halves of one step paired by their common stamp:
+the one choice), from these topics (:mod:`quad_core.wire`), the halves of one step paired by
+their common stamp:
 
 - ``voltages``: ``/quad_smc/motor_command`` (effort = V), as V / V_max;
 - ``thrust_torques``: ``/quad_smc/wrench`` (force.z = F, torque about body x, y, z);
@@ -19,27 +20,24 @@ Normalized by the airframe at full voltage (:class:`Limits`): thrust F / F_max, 
 k_f (KV·V_max)²; each torque over the largest the rotors give about that axis. The first level
 announced holds for the node's life: another is refused and counted. The link is polled on the
 steady clock; setpoints are judged fresh on it too, so a paused simulation or a dead controller
-stops the stream either way.
+stops the stream either way. A setpoint message that breaks the wire contract (joint names,
+lengths, frames) is rejected and counted as an implausible setpoint is.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from geometry_msgs.msg import QuaternionStamped, Vector3Stamped, WrenchStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import JointState
-from std_msgs.msg import String
 
-from quad_core import messages as m
+from quad_core import wire
 from quad_core.airframe import load_airframe
 from quad_core.config import spec
-from quad_core.types import OUTPUT_LEVELS
 from quad_mocap_bridge.conditioning import Pose
 from quad_mocap_bridge.mavlink_link import (
     LinkCounters,
@@ -50,10 +48,7 @@ from quad_mocap_bridge.mavlink_link import (
 )
 
 #: The controller publishes its telemetry reliable; a shallow queue keeps only fresh setpoints.
-SETPOINT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-#: The controller's output level is latched: a bridge started later still hears it.
-LEVEL_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+SETPOINT_QOS = wire.SHALLOW
 
 
 @dataclass(frozen=True)
@@ -61,11 +56,11 @@ class LinkParams(MavlinkConfig):
     """``mavlink.*``: the link's settings, the controller's topics and the airframe."""
 
     #: Where the controller announces its output level (std_msgs/String, latched).
-    level_topic: str = spec('/quad_smc/output_level')
-    thrust_topic: str = spec('/quad_smc/wrench')
-    attitude_topic: str = spec('/quad_smc/attitude_setpoint')
-    body_rate_topic: str = spec('/quad_smc/body_rate_setpoint')
-    motor_topic: str = spec('/quad_smc/motor_command')
+    level_topic: str = spec(wire.OUTPUT_LEVEL.name)
+    thrust_topic: str = spec(wire.WRENCH.name)
+    attitude_topic: str = spec(wire.ATTITUDE.name)
+    body_rate_topic: str = spec(wire.BODY_RATE.name)
+    motor_topic: str = spec(wire.MOTOR.name)
     #: Name or path of the airframe whose full-voltage thrust, torques and voltage normalize
     #: the setpoints.
     airframe: str = spec('paper_table1')
@@ -104,13 +99,20 @@ class MavlinkOutput:
         self.limits = Limits.of(cfg.airframe) if cfg.setpoints else None
         self.link = MavlinkLink.open(cfg, time.monotonic())
         self.join = SetpointJoin()
+        #: The controller's topics under the names given (the level latched, as published: a
+        #: bridge started later still hears it).
+        self.topics = {'level': wire.OUTPUT_LEVEL.renamed(cfg.level_topic),
+                       'motor': wire.MOTOR.renamed(cfg.motor_topic),
+                       'wrench': wire.WRENCH.renamed(cfg.thrust_topic),
+                       'attitude': wire.ATTITUDE.renamed(cfg.attitude_topic),
+                       'body_rate': wire.BODY_RATE.renamed(cfg.body_rate_topic)}
         #: The controller's output level, once announced; announcements of another refused.
         self.level: str | None = None
         self.levels_refused = 0
         self._reported = LinkCounters()
         self._refused_reported = 0
         if cfg.setpoints:
-            node.create_subscription(String, cfg.level_topic, self._on_level, LEVEL_QOS)
+            wire.subscribe(node, self.topics['level'], self._on_level)
         node.create_timer(1.0 / cfg.poll_hz, lambda: self.link.poll(time.monotonic()),
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         node.get_logger().info(f'MAVLink link on {cfg.url}: poses as {cfg.forward}'
@@ -127,51 +129,65 @@ class MavlinkOutput:
         age = self.node.get_clock().now().nanoseconds * 1e-9 - pose.stamp
         self.link.forward_pose(pose.stamp, pose.position, pose.quaternion, age)
 
-    def _on_level(self, msg: String) -> None:
+    def _on_level(self, msg: Any) -> None:
         """The controller's output level: subscribe to what it needs, once."""
-        level, log = msg.data, self.node.get_logger()
-        if self.level is None and level in OUTPUT_LEVELS:
+        log = self.node.get_logger()
+        try:
+            level = wire.decode_text(msg, self.topics['level'])
+        except wire.WireError as exc:
+            self.levels_refused += 1
+            return log.error(f'refused output level: {exc}')
+        if self.level is None:
             self.level = level
             self._subscribe(level)
             log.info(f'MAVLink setpoints at the controller\'s level: {level}')
         elif level != self.level:  # the same level again: a restarted controller, welcome
             self.levels_refused += 1
-            why = (f'not one of {", ".join(OUTPUT_LEVELS)}' if level not in OUTPUT_LEVELS
-                   else f'the setpoints stay at {self.level} while this node runs')
-            log.error(f'refused output level {level!r}: {why}')
+            log.error(f'refused output level {level!r}: the setpoints stay at {self.level} '
+                      'while this node runs')
 
     def _subscribe(self, level: str) -> None:
-        cfg, sub = self.cfg, self.node.create_subscription
+        def sub(kind: str, callback: Any) -> None:
+            wire.subscribe(self.node, self.topics[kind], callback, qos=SETPOINT_QOS)
         if level == 'voltages':
-            sub(JointState, cfg.motor_topic, self._on_motors, SETPOINT_QOS)
-            return
-        sub(WrenchStamped, cfg.thrust_topic, self._on_wrench, SETPOINT_QOS)
+            return sub('motor', self._on_motors)
+        sub('wrench', self._on_wrench)
         if level == 'attitude_thrust':
-            sub(QuaternionStamped, cfg.attitude_topic, self._on_attitude, SETPOINT_QOS)
+            sub('attitude', self._on_attitude)
         elif level == 'rates_thrust':
-            sub(Vector3Stamped, cfg.body_rate_topic, self._on_body_rate, SETPOINT_QOS)
+            sub('body_rate', self._on_body_rate)
 
-    def _on_motors(self, msg: JointState) -> None:
-        voltage = m.from_motor(msg)
-        if voltage is None:
+    def _on_motors(self, msg: Any) -> None:
+        try:
+            _, voltage, _ = wire.decode_motor(msg, self.topics['motor'])
+        except wire.WireError:
             return self.link.reject_setpoint('voltages: malformed motor command')
         self._set(Setpoint('voltages', motors=voltage / self.limits.voltage_v))
 
-    def _on_wrench(self, msg: WrenchStamped) -> None:
-        w = msg.wrench
+    def _on_wrench(self, msg: Any) -> None:
+        try:
+            _, thrust, tau = wire.decode_wrench(msg, self.topics['wrench'])
+        except wire.WireError:
+            return self.link.reject_setpoint(f'{self.level}: malformed wrench')
         if self.level == 'thrust_torques':
-            torque = np.array([w.torque.x, w.torque.y, w.torque.z]) / self.limits.torque_nm
-            return self._set(Setpoint('thrust_torques', w.force.z / self.limits.thrust_n,
+            torque = tau[wire.BODY_XYZ] / self.limits.torque_nm
+            return self._set(Setpoint('thrust_torques', thrust / self.limits.thrust_n,
                                       torque=torque))
-        self._offer(self.join.on_thrust(m.stamp_ns(msg.header.stamp), w.force.z))
+        self._offer(self.join.on_thrust(wire.stamp_ns(msg.header.stamp), thrust))
 
-    def _on_attitude(self, msg: QuaternionStamped) -> None:
-        q = msg.quaternion
-        self._offer(self.join.on_target(m.stamp_ns(msg.header.stamp), [q.w, q.x, q.y, q.z]))
+    def _on_attitude(self, msg: Any) -> None:
+        try:
+            _, q = wire.decode_attitude(msg, self.topics['attitude'])
+        except wire.WireError:
+            return self.link.reject_setpoint('attitude_thrust: malformed attitude setpoint')
+        self._offer(self.join.on_target(wire.stamp_ns(msg.header.stamp), q))
 
-    def _on_body_rate(self, msg: Vector3Stamped) -> None:
-        v = msg.vector
-        self._offer(self.join.on_target(m.stamp_ns(msg.header.stamp), [v.x, v.y, v.z]))
+    def _on_body_rate(self, msg: Any) -> None:
+        try:
+            _, rates = wire.decode_body_rate(msg, self.topics['body_rate'])
+        except wire.WireError:
+            return self.link.reject_setpoint('rates_thrust: malformed body-rate setpoint')
+        self._offer(self.join.on_target(wire.stamp_ns(msg.header.stamp), rates))
 
     def _offer(self, pair: tuple | None) -> None:
         """Both halves of a step: the attitude quaternion or body rates, and the thrust."""

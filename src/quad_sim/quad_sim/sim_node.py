@@ -16,17 +16,17 @@ from __future__ import annotations
 import sys
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped, WrenchStamped
+from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import Imu, JointState
+from sensor_msgs.msg import Imu
 
-from quad_core import messages as m
+from quad_core import wire
 from quad_core.airframe import load_airframe
 from quad_core.config import spec
-from quad_core.nodes import RELIABLE, SENSOR_QOS, SuiteNode, run
+from quad_core.nodes import SuiteNode, run
 from quad_core.params import declare
 from quad_core.scenario import load_sections
 from quad_sim import params
@@ -65,7 +65,7 @@ class SimParams:
     impulse_width_s: float = spec(0.1, low=1e-3, high=10.0, unit='s')
     #: In lockstep, hold the IMU of a step until the bridge has relayed its mocap frame here,
     #: so the controller sees the same samples every run; empty: do not wait.
-    mocap_echo_topic: str = spec('/vrpn_mocap/quad/pose')
+    mocap_echo_topic: str = spec(wire.mocap_topic())
     #: Publish /clock every this many steps (the nodes' clocks need less than the loop rate).
     clock_every: int = spec(5, low=1, high=1000)
     #: Send the mocap as a Vicon UDP Object Stream to this loopback port instead of
@@ -90,14 +90,15 @@ def readings(sc: SimScenario, plant: Plant, sensors: SensorSuite, t: float, x: n
     """The ground truth, the mocap poses and the IMU samples of one step at t."""
     position, quaternion = true_pose(plant, x)
     gyro, accel = true_imu(plant, x, t)
-    truth = m.odometry_msg(t, position[0], quaternion[0], x[0, 3:6], gyro[0])
+    stamp = wire.to_time(t)
+    truth = wire.encode_odometry(stamp, position[0], quaternion[0], x[0, 3:6], gyro[0])
     due = sensors.step(t, x)
     if sc.sensing.mode == 'ideal':  # true values, at the sensors' rates
-        return truth, [m.pose_msg(t, position[0], quaternion[0])] if due.mocap else [], \
-            [m.imu_msg(t, gyro[0], accel[0])] if due.imu else []
-    return truth, [m.pose_msg(f.stamp, f.position[0], f.quaternion[0])
+        return truth, [wire.encode_pose(stamp, position[0], quaternion[0])] if due.mocap else [], \
+            [wire.encode_imu(stamp, gyro[0], accel[0])] if due.imu else []
+    return truth, [wire.encode_pose(f.stamp, f.position[0], f.quaternion[0])
                    for f in due.mocap if f.valid[0]], \
-        [m.imu_msg(s.t, s.gyro[0], s.accel[0]) for s in due.imu]
+        [wire.encode_imu(s.t, s.gyro[0], s.accel[0]) for s in due.imu]
 
 
 def rehearse(sc: SimScenario, steps: int = 3) -> None:
@@ -136,22 +137,20 @@ class SimNode(SuiteNode):
         self._loaded_wall = time.monotonic()
 
     def _interfaces(self) -> None:
-        sensors = SENSOR_QOS['reliable' if self.cfg.lockstep else 'sensor_data']
-        self.pub_clock = self.create_publisher(Clock, '/clock', RELIABLE)
-        self.pub_truth = self.create_publisher(Odometry, '/quad_sim/ground_truth', RELIABLE)
-        self.pub_imu = self.create_publisher(Imu, '/quad_sim/imu', sensors)
+        sensors = wire.SENSOR_QOS['reliable' if self.cfg.lockstep else 'sensor_data']
+        self.pub_clock = wire.advertise(self, wire.CLOCK)
+        self.pub_truth = wire.advertise(self, wire.TRUTH)
+        self.pub_imu = wire.advertise(self, wire.IMU, sensors)
         if self.cfg.mocap_udp_port:
             self.pub_mocap = ViconEmitter(self.cfg.mocap_udp_port, self.cfg.mocap_udp_body,
                                           self.period)
         else:
-            self.pub_mocap = self.create_publisher(PoseStamped, '/quad_sim/mocap/pose', sensors)
-        self._commands = self.create_subscription(JointState, '/quad_smc/motor_command',
-                                                  self._on_command, RELIABLE)
-        self.create_subscription(WrenchStamped, '/quad_sim/disturbance', self._on_impulse,
-                                 RELIABLE)
+            self.pub_mocap = wire.advertise(self, wire.SIM_MOCAP, sensors)
+        self._commands = wire.subscribe(self, wire.MOTOR, self._on_command)
+        wire.subscribe(self, wire.DISTURBANCE, self._on_impulse)
         if self.cfg.lockstep and self.cfg.mocap_echo_topic:
-            self.create_subscription(PoseStamped, self.cfg.mocap_echo_topic, self._on_echo,
-                                     sensors)
+            wire.subscribe(self, wire.MOCAP, self._on_echo, sensors,
+                           name=self.cfg.mocap_echo_topic)
 
     @property
     def t(self) -> float:
@@ -163,13 +162,13 @@ class SimNode(SuiteNode):
         truth, mocap, imu = readings(self.scenario, self.plant, self.sensors, self.t, self.x)
         self.pub_truth.publish(truth)
         if self.k % self.cfg.clock_every == 0:
-            self.pub_clock.publish(Clock(clock=m.to_time(self.t)))
+            self.pub_clock.publish(wire.encode_clock(self.t))
         for msg in mocap:
             self.pub_mocap.publish(msg)
         self._started, self._sent_wall = True, time.monotonic()
         if self.cfg.lockstep and self.cfg.mocap_echo_topic and mocap:
             self._held_imu = imu
-            self._echo_ns = m.stamp_ns(mocap[-1].header.stamp)
+            self._echo_ns = wire.stamp_ns(mocap[-1].header.stamp)
         else:
             self._release(imu)
 
@@ -247,8 +246,8 @@ class SimNode(SuiteNode):
         self.get_logger().info(f'parameters set: impulse_width_s {cfg.impulse_width_s:g} s, '
                                f'lockstep_timeout_s {cfg.lockstep_timeout_s:g} s')
 
-    def _on_echo(self, msg: PoseStamped) -> None:
-        if self._echo_ns is not None and m.stamp_ns(msg.header.stamp) == self._echo_ns:
+    def _on_echo(self, msg: Any) -> None:
+        if self._echo_ns is not None and wire.stamp_ns(msg.header.stamp) == self._echo_ns:
             self._release(self._held_imu)
 
     def destroy_node(self) -> None:
@@ -256,22 +255,30 @@ class SimNode(SuiteNode):
             self.get_logger().info(f'udp: {self.pub_mocap.sent} mocap datagrams sent')
         super().destroy_node()
 
-    def _on_command(self, msg: JointState) -> None:
-        voltage = m.from_motor(msg)
-        if voltage is None:
-            self.bad_commands += 1
-            self.get_logger().warn(f'dropped a malformed or non-finite motor command '
-                                   f'({self.bad_commands} so far)', throttle_duration_sec=1.0)
-            return
+    def _on_command(self, msg: Any) -> None:
+        try:
+            _, voltage, _ = wire.decode_motor(msg)
+        except wire.WireError as exc:
+            return self._bad_command(f'malformed ({exc})')
+        if not wire.finite(voltage):
+            return self._bad_command('non-finite')
         self.voltage = voltage[None, :]
-        if self.cfg.lockstep and m.stamp_ns(msg.header.stamp) == m.stamp_ns(m.to_time(self.t)) \
-                and self._advance():
+        if self.cfg.lockstep and wire.stamp_ns(msg.header.stamp) == \
+                wire.stamp_ns(wire.to_time(self.t)) and self._advance():
             self._publish_step()
 
-    def _on_impulse(self, msg: WrenchStamped) -> None:
+    def _bad_command(self, why: str) -> None:
+        self.bad_commands += 1
+        self.get_logger().warn(f'dropped a {why} motor command ({self.bad_commands} so far)',
+                               throttle_duration_sec=1.0)
+
+    def _on_impulse(self, msg: Any) -> None:
         """A half-sine impulse from now on, peaking at the message's force (world frame, N)."""
-        f = msg.wrench.force
-        force = np.array([f.x, f.y, f.z])
+        try:
+            _, force = wire.decode_disturbance(msg)
+        except wire.WireError as exc:
+            self.get_logger().warn(f'dropped a malformed disturbance ({exc})')
+            return
         if not np.all(np.isfinite(force)):
             self.get_logger().warn('dropped a non-finite disturbance')
             return

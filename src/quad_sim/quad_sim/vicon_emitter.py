@@ -13,7 +13,7 @@ import socket
 
 from geometry_msgs.msg import PoseStamped
 
-from quad_core import messages as m
+from quad_core import wire
 from quad_core.vicon_stream import encode, object_of
 
 LOOPBACK = '127.0.0.1'
@@ -31,8 +31,8 @@ class ViconEmitter:
 
     def publish(self, msg: PoseStamped) -> None:
         """Send one pose; its frame number is its stamp in frame periods."""
-        _, position, quaternion = m.from_pose(msg)
-        frame = round(m.stamp_ns(msg.header.stamp) / self.period_ns)
+        _, position, quaternion = wire.decode_pose(msg, wire.SIM_MOCAP)
+        frame = round(wire.stamp_ns(msg.header.stamp) / self.period_ns)
         self.sock.sendto(encode(frame, [object_of(self.body, position, quaternion)]),
                          self.target)
         self.sent += 1

@@ -9,19 +9,18 @@ a timer at the control rate on the node's clock.
 
 from __future__ import annotations
 
+import functools
 import sys
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped, QuaternionStamped, Vector3Stamped, WrenchStamped
-from nav_msgs.msg import Odometry, Path
-from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import String
+from nav_msgs.msg import Path
 from std_srvs.srv import Trigger
 
-from quad_core import messages as m
+from quad_core import wire
 from quad_core.config import spec
-from quad_core.nodes import LATCHED, RELIABLE, SuiteNode, run, take_all
+from quad_core.nodes import SuiteNode, run, take_all
 from quad_core.params import declare
 from quad_core.rotation import quat_from_euler
 from quad_core.scenario import load_sections
@@ -30,7 +29,6 @@ from quad_smc.flight import STATES, FlightConfig, FlightPlan
 from quad_smc.onboard import Onboard, Step
 from quad_smc.scenario import SmcScenario
 
-SURFACES = ['s_x', 's_y', 's_z', 's_theta', 's_phi', 's_psi']
 COMMANDS = ('arm', 'takeoff', 'start_mission', 'hold', 'land', 'disarm', 'kill')
 #: The reasons of the flight manager's failsafe transitions.
 FAILSAFES = ('pose stale', 'pose lost', 'geofence')
@@ -41,7 +39,8 @@ class OutputConfig:
     """``output.*``: what a flight controller is handed, announced latched on
     ``/quad_smc/output_level`` so that the bridge's MAVLink setpoints follow it. The motor
     command goes out at every level (the simulator flies it); ``rates_thrust`` adds the attitude
-    stage's body-rate setpoint (``/quad_smc/body_rate_setpoint``) to the telemetry."""
+    stage's body-rate setpoint (``/quad_smc/body_rate_setpoint``) to the telemetry (the topics:
+    :mod:`quad_core.wire`)."""
 
     level: str = spec('attitude_thrust', choices=OUTPUT_LEVELS)
 
@@ -65,8 +64,8 @@ class SmcParams:
     initial_state: str = spec('disarmed', choices=('disarmed', 'mission', 'scenario'))
     #: 'sample': compute on each IMU sample (or ground truth); 'timer': at the control rate.
     trigger: str = spec('timer', choices=('sample', 'timer'))
-    pose_topic: str = spec('/vrpn_mocap/quad/pose')
-    imu_topic: str = spec('/quad_sim/imu')
+    pose_topic: str = spec(wire.mocap_topic())
+    imu_topic: str = spec(wire.IMU.name)
     path_rate_hz: float = spec(2.0, low=0.1, high=50.0, unit='Hz')
     #: Publish the wrench, setpoint, surfaces and estimate every this many control steps (the
     #: motor command and the reference go out every step).
@@ -94,28 +93,28 @@ class SmcNode(SuiteNode):
 
     def _interfaces(self) -> None:
         cfg = self.cfg
-        pub = self.create_publisher
-        self.pub_motor = pub(JointState, '/quad_smc/motor_command', RELIABLE)
-        self.pub_wrench = pub(WrenchStamped, '/quad_smc/wrench', RELIABLE)
-        self.pub_attitude = pub(QuaternionStamped, '/quad_smc/attitude_setpoint', RELIABLE)
-        self.pub_reference = pub(PoseStamped, '/quad_smc/reference', RELIABLE)
-        self.pub_surfaces = pub(JointState, '/quad_smc/sliding_surfaces', RELIABLE)
-        self.pub_estimate = pub(Odometry, '/quad_smc/estimate', RELIABLE)
-        self.pub_state = pub(String, '/quad_smc/flight_state', LATCHED)
-        self.pub_level = pub(String, '/quad_smc/output_level', LATCHED)
-        self.pub_level.publish(String(data=cfg.output.level))
-        self.pub_body_rate = (pub(Vector3Stamped, '/quad_smc/body_rate_setpoint', RELIABLE)
-                              if cfg.output.level == 'rates_thrust' else None)
-        self.pub_paths = (pub(Path, '/quad_smc/path/desired', RELIABLE),
-                          pub(Path, '/quad_smc/path/actual', RELIABLE))
+        pub = functools.partial(wire.advertise, self)
+        self.pub_motor = pub(wire.MOTOR)
+        self.pub_wrench = pub(wire.WRENCH)
+        self.pub_attitude = pub(wire.ATTITUDE)
+        self.pub_reference = pub(wire.REFERENCE)
+        self.pub_surfaces = pub(wire.SURFACES)
+        self.pub_estimate = pub(wire.ESTIMATE)
+        self.pub_state = pub(wire.FLIGHT_STATE)
+        self.pub_level = pub(wire.OUTPUT_LEVEL)
+        self.pub_level.publish(wire.encode_text(cfg.output.level))
+        self.pub_body_rate = (pub(wire.BODY_RATE) if cfg.output.level == 'rates_thrust'
+                              else None)
+        self.pub_paths = (pub(wire.PATH_DESIRED), pub(wire.PATH_ACTUAL))
         sensors = self.sensor_qos()
+        #: The inputs under the names given, for the errors that name them.
+        self.inputs = {'pose': wire.MOCAP.renamed(cfg.pose_topic),
+                       'imu': wire.IMU.renamed(cfg.imu_topic)}
         if cfg.state_source == 'estimator':
-            self._pose_sub = self.create_subscription(PoseStamped, cfg.pose_topic,
-                                                      self._on_pose, sensors)
-            self._imu_sub = self.create_subscription(Imu, cfg.imu_topic, self._on_imu, sensors)
+            self._pose_sub = wire.subscribe(self, self.inputs['pose'], self._on_pose, sensors)
+            self._imu_sub = wire.subscribe(self, self.inputs['imu'], self._on_imu, sensors)
         if cfg.state_source == 'ground_truth' or cfg.initialize_from_truth:
-            self._truth_sub = self.create_subscription(Odometry, '/quad_sim/ground_truth',
-                                                       self._on_truth, RELIABLE)
+            self._truth_sub = wire.subscribe(self, wire.TRUTH, self._on_truth)
         for name in COMMANDS:
             self.create_service(Trigger, f'~/{name}', self._service(name))
         if cfg.trigger == 'timer':
@@ -133,18 +132,23 @@ class SmcNode(SuiteNode):
         self.get_logger().info(f'parameters set: telemetry_every {cfg.telemetry_every}, '
                                f'flight {cfg.flight}')
 
-    def _drop(self, what: str) -> None:
+    def _drop(self, what: str, error: wire.WireError | None = None) -> None:
+        """Count and log a dropped input: non-finite, or off the wire contract (``error``)."""
         self.dropped[what] += 1
-        self.get_logger().warn(f'dropped a non-finite {what} message '
-                               f'({self.dropped[what]} so far)', throttle_duration_sec=1.0)
+        why = f'malformed {what} message ({error})' if error else f'non-finite {what} message'
+        self.get_logger().warn(f'dropped a {why} ({self.dropped[what]} so far)',
+                               throttle_duration_sec=1.0)
 
-    def _on_pose(self, msg: PoseStamped) -> None:
-        stamp, position, quaternion = m.from_pose(msg)
-        if not m.finite(position, quaternion):
+    def _on_pose(self, msg: Any) -> None:
+        try:
+            stamp, position, quaternion = wire.decode_pose(msg, self.inputs['pose'])
+        except wire.WireError as exc:
+            return self._drop('pose', exc)
+        if not wire.finite(position, quaternion):
             return self._drop('pose')
         self.onboard.on_pose(stamp, position, quaternion)
 
-    def _on_imu(self, msg: Imu) -> None:
+    def _on_imu(self, msg: Any) -> None:
         t = self._take_imu(msg)
         if t is None or self.cfg.trigger != 'sample':
             return
@@ -158,10 +162,14 @@ class SmcNode(SuiteNode):
             self._on_pose(pose)
         self._control(t)
 
-    def _take_imu(self, msg: Imu) -> float | None:
+    def _take_imu(self, msg: Any) -> float | None:
         """Feed one IMU sample to the estimator; its time, or None if it was not used."""
-        t, gyro, accel = m.from_imu(msg)
-        if not m.finite(gyro, accel):
+        try:
+            t, gyro, accel = wire.decode_imu(msg, self.inputs['imu'])
+        except wire.WireError as exc:
+            self._drop('imu', exc)
+            return None
+        if not wire.finite(gyro, accel):
             self._drop('imu')
             return None
         if self.cfg.initialize_from_truth and not self._initialized:
@@ -174,9 +182,12 @@ class SmcNode(SuiteNode):
         self.onboard.on_imu(t, gyro, accel)
         return t
 
-    def _on_truth(self, msg: Odometry) -> None:
-        t, state = _truth_state(msg)
-        if not m.finite(state.position, state.velocity, state.euler, state.euler_rate):
+    def _on_truth(self, msg: Any) -> None:
+        try:
+            t, state = _truth_state(msg)
+        except wire.WireError as exc:
+            return self._drop('truth', exc)
+        if not wire.finite(state.position, state.velocity, state.euler, state.euler_rate):
             return self._drop('truth')
         if self.cfg.state_source == 'estimator':
             if not self._initialized:
@@ -203,10 +214,11 @@ class SmcNode(SuiteNode):
     def _control(self, t: float) -> None:
         step = self.onboard.step(t)
         cmd, ref = step.command[0], step.reference[0]
-        self.pub_motor.publish(m.motor_msg(t, cmd['voltage'], cmd['rotor_speed']))
+        stamp = wire.to_time(t)
+        self.pub_motor.publish(wire.encode_motor(stamp, cmd['voltage'], cmd['rotor_speed']))
         if step.active[0]:
             yaw_q = quat_from_euler(0.0, 0.0, float(ref['yaw']))
-            self.pub_reference.publish(m.pose_msg(t, ref['position'], yaw_q))
+            self.pub_reference.publish(wire.encode_pose(stamp, ref['position'], yaw_q))
         self._steps += 1
         if self._steps % self.cfg.telemetry_every == 0 and step.active[0]:
             self._publish_telemetry(step)
@@ -215,7 +227,7 @@ class SmcNode(SuiteNode):
         state = STATES[step.flight_state[0]]
         if state != self._flight_state:
             self._flight_state = state
-            self.pub_state.publish(String(data=state.value))
+            self.pub_state.publish(wire.encode_text(state.value))
 
     def _log_transitions(self) -> None:
         """``flight state: A -> B at t = T s (reason)`` for each new transition (./quad fly
@@ -230,43 +242,28 @@ class SmcNode(SuiteNode):
         self._logged = len(events)
 
     def _publish_telemetry(self, step: Step) -> None:
-        t, cmd, stamp = step.t, step.command[0], m.to_time(step.t)
-        wrench = WrenchStamped()
-        wrench.header.stamp, wrench.header.frame_id = stamp, m.BODY
-        tau1, tau2, tau3 = (float(v) for v in cmd['torque'])
-        wrench.wrench.force.z = float(cmd['thrust'])
-        wrench.wrench.torque.x, wrench.wrench.torque.y, wrench.wrench.torque.z = tau2, tau1, tau3
-        self.pub_wrench.publish(wrench)
-        surfaces = JointState(name=list(SURFACES), position=[
-            float(v) for v in (*cmd['position_surface'], *cmd['attitude_surface'])])
-        surfaces.header.stamp = stamp
-        self.pub_surfaces.publish(surfaces)
+        t, cmd, stamp = step.t, step.command[0], wire.to_time(step.t)
+        self.pub_wrench.publish(wire.encode_wrench(stamp, cmd['thrust'], cmd['torque']))
+        self.pub_surfaces.publish(wire.encode_surfaces(stamp, cmd['position_surface'],
+                                                       cmd['attitude_surface']))
         state = step.state
         attitude = quat_from_euler(*(float(v) for v in state.euler[0]))
-        self.pub_estimate.publish(m.odometry_msg(t, state.position[0], attitude,
-                                                 state.velocity[0], np.zeros(3)))
+        self.pub_estimate.publish(wire.encode_odometry(stamp, state.position[0], attitude,
+                                                       state.velocity[0], np.zeros(3)))
         ref = step.reference[0]
         yaw_q = quat_from_euler(0.0, 0.0, float(ref['yaw']))
-        setpoint = QuaternionStamped()
-        setpoint.header.stamp, setpoint.header.frame_id = stamp, m.WORLD
-        q = quat_from_euler(*(float(v) for v in cmd['attitude_setpoint']))
-        o = setpoint.quaternion
-        o.w, o.x, o.y, o.z = q
-        self.pub_attitude.publish(setpoint)
+        setpoint = quat_from_euler(*(float(v) for v in cmd['attitude_setpoint']))
+        self.pub_attitude.publish(wire.encode_attitude(stamp, setpoint))
         if self.pub_body_rate is not None:  # the attitude stage's (p, q, r), FLU
-            rates = Vector3Stamped()
-            rates.header.stamp, rates.header.frame_id = stamp, m.BODY
-            v = rates.vector
-            v.x, v.y, v.z = cmd['body_rate'].tolist()
-            self.pub_body_rate.publish(rates)
+            self.pub_body_rate.publish(wire.encode_body_rate(stamp, cmd['body_rate']))
         self._grow_paths(t, ref['position'], state.position[0], yaw_q, attitude)
 
     def _grow_paths(self, t: float, desired: np.ndarray, actual: np.ndarray, yaw_q: tuple,
                     attitude: tuple) -> None:
         for path, position, q in zip(self._paths, (desired, actual), (yaw_q, attitude)):
-            if path.poses and t - m.from_time(path.poses[-1].header.stamp) < 0.1:
+            if path.poses and t - wire.from_time(path.poses[-1].header.stamp) < 0.1:
                 continue
-            path.poses.append(m.pose_msg(t, position, q))
+            path.poses.append(wire.encode_pose(t, position, q))
             del path.poses[:-2000]
 
     def _publish_paths(self) -> None:
@@ -297,9 +294,9 @@ def rehearse(scenario: SmcScenario, steps: int = 3) -> None:
             onboard.step(t)
 
 
-def _truth_state(msg: Odometry) -> tuple[float, VehicleState]:
+def _truth_state(msg: Any) -> tuple[float, VehicleState]:
     """Ground truth as the controller's VehicleState (Euler angles and Euler rates)."""
-    t, row = m.from_odometry(msg)
+    t, row = wire.decode_state(msg)
     return t, VehicleState(*(row[None, i:i + 3] for i in (0, 3, 6, 9)))
 
 

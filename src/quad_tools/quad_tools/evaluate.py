@@ -13,6 +13,9 @@ Two reports:
     Odometry get velocity and Euler rates by finite differences;
   - motor command, wrench, attitude setpoint, sliding surfaces: the message with exactly that
     stamp, else NaN (a missing topic leaves NaN columns);
+  - the suite's topics are read through the wire contract (:mod:`quad_core.wire`): a message
+    that breaks it (a field renamed or missing, other joint names, another frame) fails the
+    evaluation naming the topic and the field, where it would otherwise leave NaN columns;
 
 - **trajectory** (another reference topic, or ``--reference-file``): the pose topic as an
   estimate against a ground truth, with evo's APE and RPE (:mod:`quad_tools.trajectory_eval`).
@@ -21,17 +24,17 @@ Two reports:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from quad_core import messages as m
-from quad_core import pose_files
+from quad_core import pose_files, wire
 from quad_core.config import ConfigError
 from quad_core.pose_files import POSE_TYPES, PoseCollector, PoseFileError, deserialize
 from quad_core.rotation import euler_from_quat
@@ -45,18 +48,10 @@ from quad_tools.metrics import BatchMetrics
 from quad_tools.runner import Recording, Setup, prepare_file
 from quad_tools.trajectory_eval import TrajectoryEvalError
 
-POSE_TOPIC = '/quad_sim/ground_truth'
-REFERENCE_TOPIC = '/quad_smc/reference'
-MOTOR_TOPIC = '/quad_smc/motor_command'
-WRENCH_TOPIC = '/quad_smc/wrench'
-ATTITUDE_TOPIC = '/quad_smc/attitude_setpoint'
-SURFACES_TOPIC = '/quad_smc/sliding_surfaces'
+POSE_TOPIC = wire.TRUTH.name
+REFERENCE_TOPIC = wire.REFERENCE.name
 
-ODOMETRY = 'nav_msgs/msg/Odometry'
-POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
-JOINT_STATE = 'sensor_msgs/msg/JointState'
-ROTORS = ('rotor_1', 'rotor_2', 'rotor_3', 'rotor_4')
-SURFACES = ('s_x', 's_y', 's_z', 's_theta', 's_phi', 's_psi')
+ODOMETRY = wire.TRUTH.type_name
 #: Divergence threshold without a scenario (the scenario default), m.
 DIVERGENCE_M = 1.0
 #: A held pose older than this is noted on stderr, s.
@@ -75,10 +70,10 @@ class Topics:
 
     pose: str = POSE_TOPIC
     reference: str = REFERENCE_TOPIC
-    motor: str = MOTOR_TOPIC
-    wrench: str = WRENCH_TOPIC
-    attitude_setpoint: str = ATTITUDE_TOPIC
-    surfaces: str = SURFACES_TOPIC
+    motor: str = wire.MOTOR.name
+    wrench: str = wire.WRENCH.name
+    attitude_setpoint: str = wire.ATTITUDE.name
+    surfaces: str = wire.SURFACES.name
 
     def roles(self) -> dict[str, str]:
         """Topic name → role (field name)."""
@@ -116,54 +111,67 @@ class Evaluation:
 
 # --- messages to rows ----------------------------------------------------------------------------
 
-def _euler(q: Any) -> tuple[float, float, float]:
-    return euler_from_quat(q.w, q.x, q.y, q.z)
+def _yaw(q: np.ndarray) -> float:
+    return euler_from_quat(*q.tolist())[2]
 
 
-def _xyz(v: Any) -> list[float]:
-    return [v.x, v.y, v.z]
+def _state(msg: Any, topic: wire.Topic) -> list[float]:
+    """Position, velocity, Euler angles and Euler rates."""
+    return wire.decode_state(msg, topic)[1].tolist()
 
 
-def _reference(msg: Any) -> list[float]:
+def _reference(msg: Any, topic: wire.Topic) -> list[float]:
     """Desired position and yaw."""
-    return [*_xyz(msg.pose.position), _euler(msg.pose.orientation)[2]]
+    _, position, q = wire.decode_pose(msg, topic)
+    return [*position.tolist(), _yaw(q)]
 
 
-def _by_name(names: Iterable[str], values: Iterable[float], wanted: tuple[str, ...]
-             ) -> list[float]:
-    """``values`` in the order of ``wanted`` (NaN where absent)."""
-    table = dict(zip(names, values))
-    return [float(table.get(n, math.nan)) for n in wanted]
+def _motor(msg: Any, topic: wire.Topic) -> list[float]:
+    """Four voltages (effort) and four target rotor speeds (velocity), in rotor order."""
+    _, voltage, speed = wire.decode_motor(msg, topic)
+    return [*voltage.tolist(), *speed.tolist()]
 
 
-def _motor(msg: Any) -> list[float]:
-    """Four voltages (effort) and four target rotor speeds (velocity), by rotor name."""
-    return _by_name(msg.name, msg.effort, ROTORS) + _by_name(msg.name, msg.velocity, ROTORS)
-
-
-def _wrench(msg: Any) -> list[float]:
+def _wrench(msg: Any, topic: wire.Topic) -> list[float]:
     """(F, τ1 about y, τ2 about x, τ3 about z), the runner's order."""
-    f, t = msg.wrench.force, msg.wrench.torque
-    return [f.z, t.y, t.x, t.z]
+    _, thrust, torque = wire.decode_wrench(msg, topic)
+    return [thrust, *torque.tolist()]
 
 
-def _surfaces(msg: Any) -> list[float]:
-    return _by_name(msg.name, msg.position, SURFACES)
+def _attitude(msg: Any, topic: wire.Topic) -> list[float]:
+    """(φ_d, θ_d, ψ_d)."""
+    return list(euler_from_quat(*wire.decode_attitude(msg, topic)[1].tolist()))
 
 
-#: Per role: accepted message type → row converter. Poses other than Odometry are gathered by
-#: a PoseCollector (they may be tf transforms, several per message).
-CONVERTERS: dict[str, dict[str, Callable[[Any], list[float]] | None]] = {
-    'pose': {ODOMETRY: lambda msg: list(m.from_odometry(msg)[1]),
-             **{t: None for t in POSE_TYPES[1:]}},
-    'reference': {POSE_STAMPED: _reference},
-    'motor': {JOINT_STATE: _motor},
-    'wrench': {'geometry_msgs/msg/WrenchStamped': _wrench},
-    'attitude_setpoint': {'geometry_msgs/msg/QuaternionStamped': lambda msg: list(_euler(
-        msg.quaternion))},
-    'surfaces': {JOINT_STATE: _surfaces},
+def _surfaces(msg: Any, topic: wire.Topic) -> list[float]:
+    _, position, attitude = wire.decode_surfaces(msg, topic)
+    return [*position.tolist(), *attitude.tolist()]
+
+
+#: Per role: the contract's topic it reads (under the role's name), and each accepted message
+#: type's row converter. Poses other than Odometry are gathered by a PoseCollector (they may
+#: be tf transforms, several per message).
+Converter = Callable[[Any, wire.Topic], list[float]]
+CONTRACT = {'pose': wire.TRUTH, 'reference': wire.REFERENCE, 'motor': wire.MOTOR,
+            'wrench': wire.WRENCH, 'attitude_setpoint': wire.ATTITUDE, 'surfaces': wire.SURFACES}
+CONVERTERS: dict[str, dict[str, Converter | None]] = {
+    'pose': {ODOMETRY: _state, **{t: None for t in POSE_TYPES[1:]}},
+    'reference': {wire.REFERENCE.type_name: _reference},
+    'motor': {wire.MOTOR.type_name: _motor},
+    'wrench': {wire.WRENCH.type_name: _wrench},
+    'attitude_setpoint': {wire.ATTITUDE.type_name: _attitude},
+    'surfaces': {wire.SURFACES.type_name: _surfaces},
 }
 REQUIRED = ('pose', 'reference')
+
+
+def read_as(role: str, name: str) -> wire.Topic:
+    """What a role's topic is read against: the contract's entry of that name, else the role's
+    under this name, its frames free (a vehicle's Odometry names its own)."""
+    entry = wire.TOPICS.get(name)
+    if entry is not None and entry.kind == CONTRACT[role].kind:
+        return entry
+    return dataclasses.replace(CONTRACT[role], name=name, frame=None, child_frame=None)
 #: The command streams: the COMMAND fields each row fills, in the row's order, with widths.
 COMMAND_FIELDS = {'motor': (('voltage', 4), ('rotor_speed', 4)),
                   'wrench': (('thrust', 1), ('torque', 3)),
@@ -194,6 +202,7 @@ def read_series(bag: str | Path, topics: Topics = Topics(),
             pose_type = found.get(topics.pose, ODOMETRY)
             collector = None if pose_type == ODOMETRY else PoseCollector(
                 topics.pose, pose_type, *pose_frames, str(bag))
+            contract = {topic: read_as(role, topic) for topic, role in roles.items()}
             for connection, _, data in opened.reader.messages(connections=wanted):
                 msg = deserialize(opened.reader, data, connection.msgtype)
                 role = roles[connection.topic]
@@ -201,11 +210,14 @@ def read_series(bag: str | Path, topics: Topics = Topics(),
                     collector.add(msg)
                     continue
                 entry = raw.setdefault(role, (connection.msgtype, [], []))
-                entry[1].append(m.stamp_ns(msg.header.stamp))
-                entry[2].append(CONVERTERS[role][connection.msgtype](msg))
+                entry[2].append(CONVERTERS[role][connection.msgtype](
+                    msg, contract[connection.topic]))
+                entry[1].append(wire.stamp_ns(msg.header.stamp))
             cuts = opened.cuts
     except (NotABagError, BagReadError, OSError, ImportError, AttributeError) as exc:
         raise EvalError(f'{bag}: unreadable bag: {exc}') from exc
+    except wire.WireError as exc:
+        raise EvalError(f'{bag}: {exc}') from exc
     except PoseFileError as exc:
         raise EvalError(str(exc)) from exc
     series = {role: Series(t, np.array(s, dtype=np.int64), np.array(r, dtype=float))

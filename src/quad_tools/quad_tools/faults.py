@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from quad_core import config
+from quad_core import config, wire
 from quad_core.config import ConfigError, spec
 from quad_core.scenario import check_references
 from quad_core.vicon_stream import NAME_BYTES, encode, object_of
@@ -547,7 +547,7 @@ def _judge_flight(must: Criteria, flight: Any, folder: Path, path: Path,
         sent_n = int(sent[-1].split('udp: ', 1)[1].split()[0]) if sent else None
         told = _lines(logs / 'quad_mocap_bridge.log', 'sent: {')
         relayed = json.loads(told[-1].split('sent: ', 1)[1].split('; numba')[0]).get(
-            f'/vrpn_mocap/{BODY}/pose') if told else None
+            wire.mocap_topic(BODY)) if told else None
         checks.append(Check('every genuine pose relayed', f'{relayed} of {sent_n} relayed',
                             sent_n is not None and relayed == sent_n))
     return checks

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from quad_core import messages as m
+from quad_core import wire
 from quad_core.config import ConfigError, load_yaml
 from quad_core.nodes import READY
 from quad_smc.smc_node import SmcParams
@@ -40,9 +40,10 @@ from quad_tools import plots, report
 from quad_tools.bag import NotABagError
 from quad_tools.bag.reader import iter_raw, message_class
 from quad_tools.fly import node_env, start_node, stop_nodes
-from quad_tools.wiring import TRUTH, NodeSpec
+from quad_tools.wiring import NodeSpec
 
-MOTOR_TOPIC = '/quad_smc/motor_command'
+#: The contract's topic of each input role (under the names the controller was given).
+INPUTS = {'pose': wire.MOCAP, 'imu': wire.IMU, 'truth': wire.TRUTH}
 #: Seconds without an answer before the controller counts as lost, and for it to get ready.
 LOST_S, READY_S = 5.0, 900.0
 #: Default largest per-motor voltage difference that counts as the same command, V.
@@ -96,10 +97,10 @@ def input_topics(params: dict[str, Any]) -> dict[str, str]:
     """Topic → role ('pose', 'imu', 'truth') of what the controller subscribes to."""
     p = {**{f.name: f.default for f in dataclasses.fields(SmcParams)}, **params}
     if p['state_source'] == 'ground_truth':
-        return {TRUTH: 'truth'}
+        return {wire.TRUTH.name: 'truth'}
     topics = {p['pose_topic']: 'pose', p['imu_topic']: 'imu'}
     if p['initialize_from_truth']:
-        topics[TRUTH] = 'truth'
+        topics[wire.TRUTH.name] = 'truth'
     return topics
 
 
@@ -110,16 +111,16 @@ def load_flight(bag: Path, params: dict[str, Any]) -> Flight:
     inputs = input_topics(params)
     trigger = 'truth' if 'imu' not in inputs.values() else 'imu'
     raw, recorded = [], {}
-    for channel, schema, msg in iter_raw(bag, [*inputs, MOTOR_TOPIC]):
+    for channel, schema, msg in iter_raw(bag, [*inputs, wire.MOTOR.name]):
         if schema is None:
             raise NotABagError(f'{channel.topic}: channel without a schema, type unknown')
         decoded = None  # only what needs a stamp or values is deserialized
-        if channel.topic == MOTOR_TOPIC or inputs[channel.topic] == trigger:
+        if channel.topic == wire.MOTOR.name or inputs[channel.topic] == trigger:
             decoded = deserialize_message(msg.data, message_class(schema.name))
-        if channel.topic == MOTOR_TOPIC:
-            recorded[m.stamp_ns(decoded.header.stamp)] = np.asarray(decoded.effort, dtype=float)
+        if channel.topic == wire.MOTOR.name:
+            recorded[wire.stamp_ns(decoded.header.stamp)] = wire.decode_motor(decoded)[1]
         else:
-            stamp = 0 if decoded is None else m.stamp_ns(decoded.header.stamp)
+            stamp = 0 if decoded is None else wire.stamp_ns(decoded.header.stamp)
             raw.append((msg.publish_time, msg.log_time, channel.topic, bytes(msg.data), stamp))
     # In send order (the publishers' clock): the order the controller got them in. The
     # recorder's receive order can swap a relayed pose and the next IMU sample.
@@ -163,34 +164,35 @@ class Replayer:
 
     def __init__(self, inputs: dict[str, str]) -> None:
         import rclpy
-        from geometry_msgs.msg import PoseStamped
-        from nav_msgs.msg import Odometry
-        from rosgraph_msgs.msg import Clock
-        from sensor_msgs.msg import Imu, JointState
-        from std_msgs.msg import String
-
-        from quad_core.nodes import LATCHED, RELIABLE
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self.node = rclpy.create_node('quad_replay', context=self.context)
-        kinds = {'pose': PoseStamped, 'imu': Imu, 'truth': Odometry}
-        self.pubs = {topic: self.node.create_publisher(kinds[role], topic, RELIABLE)
+        self.node = rclpy.create_node(wire.REPLAY_NODE, context=self.context)
+        # Reliable, as the sensor topics are in lockstep: the controller sees every sample.
+        reliable = wire.SENSOR_QOS['reliable']
+        self.pubs = {topic: wire.advertise(self.node, INPUTS[role], reliable, name=topic)
                      for topic, role in inputs.items()}
-        self.clock = self.node.create_publisher(Clock, '/clock', RELIABLE)
-        self._clock_msg = Clock
+        self.clock = wire.advertise(self.node, wire.CLOCK)
         self.answers: dict[int, np.ndarray] = {}
-        self.node.create_subscription(JointState, MOTOR_TOPIC, self._on_command, RELIABLE)
+        #: Why answers were not taken (the first few), for the report on stderr.
+        self.malformed: list[str] = []
+        wire.subscribe(self.node, wire.MOTOR, self._on_command)
         self.controller = ''
-        self.node.create_subscription(String, '/quad_smc/ready', self._on_ready, LATCHED)
+        self._ready = wire.READY.renamed(wire.ready_topic('quad_smc'))
+        wire.subscribe(self.node, wire.READY, self._on_ready, name=self._ready.name)
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
     def _on_command(self, msg: Any) -> None:
-        self.answers[m.stamp_ns(msg.header.stamp)] = np.asarray(msg.effort, dtype=float)
+        try:
+            _, voltage, _ = wire.decode_motor(msg)
+        except wire.WireError as exc:
+            self.malformed.append(str(exc))
+            return
+        self.answers[wire.stamp_ns(msg.header.stamp)] = voltage
 
     def _on_ready(self, msg: Any) -> None:
-        self.controller = msg.data
+        self.controller = wire.decode_text(msg, self._ready)
 
     def ready(self) -> bool:
         """Each input publisher matched the controller, and the controller says it is ready."""
@@ -207,7 +209,7 @@ class Replayer:
         """Send one step, the trigger sample last (the controller applies what was delivered
         before it: from this one process, in order), and wait for its answer; False when the
         controller stays silent."""
-        self.clock.publish(self._clock_msg(clock=m.to_time(step.stamp_ns * 1e-9)))
+        self.clock.publish(wire.encode_clock(step.stamp_ns * 1e-9))
         for topic, data in step.messages:
             self.pubs[topic].publish(data)
         return self.spin_until(lambda: step.stamp_ns in self.answers, LOST_S)
@@ -224,7 +226,7 @@ def replay(flight: Flight, out: Path, rate: float, progress=None) -> dict[int, n
     # The replaying node lives in this process: it must join the same domain as the node.
     os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
     params = {**flight.params, 'trigger': 'sample', 'use_sim_time': True,
-              'sensor_qos': 'reliable', 'ready_subscribers': [f'{MOTOR_TOPIC}=1']}
+              'sensor_qos': 'reliable', 'ready_subscribers': [f'{wire.MOTOR.name}=1']}
     replayer = Replayer(flight.inputs)
     procs = {'quad_smc': start_node(NodeSpec('quad_smc', 'quad_smc', 'smc_node', params),
                                     out, env)}
@@ -237,6 +239,9 @@ def replay(flight: Flight, out: Path, rate: float, progress=None) -> dict[int, n
     finally:
         stop_nodes(procs)
         replayer.close()
+    if replayer.malformed:
+        print(f'replay: {len(replayer.malformed)} malformed motor commands not compared, the '
+              f'first: {replayer.malformed[0]}', file=sys.stderr)
     return replayer.answers
 
 
@@ -293,7 +298,7 @@ def main_replay(args: argparse.Namespace, progress=None) -> int:
             raise ConfigError(f'--rate: must be >= 0, got {args.rate:g}')
         flight = load_flight(args.bag, node_params(args.bag, args.scenario))
         report.replace_output(args.out, 'replay.json')
-    except (ConfigError, NotABagError, FileNotFoundError) as exc:
+    except (ConfigError, NotABagError, FileNotFoundError, wire.WireError) as exc:
         print(f'quad replay: error: {exc}', file=sys.stderr)
         return 2
     result = {'bag': str(args.bag), 'scenario': flight.params['scenario']}

@@ -1,7 +1,7 @@
 """From one scenario to the node suite: which nodes, with which parameters, recording what.
 
 Shared by ``./quad fly`` (separate processes) and ``launch/fly.launch.py`` (full ROS installs),
-so both start exactly the same graph.
+so both start exactly the same graph. The topics are the wire contract's (:mod:`quad_core.wire`).
 """
 
 from __future__ import annotations
@@ -11,12 +11,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from quad_core import wire
 from quad_core.config import ConfigError
+from quad_smc.smc_node import OutputConfig
 from quad_smc.trajectory import build_trajectory
 from quad_tools.scenario import Scenario
 
-TRUTH = '/quad_sim/ground_truth'
-POSE = '/vrpn_mocap/quad/pose'
 #: The controller's telemetry at 100 Hz of a 500 Hz loop: what a 2-core machine records
 #: alongside a lockstep flight at real time; commands and references go out every step.
 TELEMETRY_EVERY = 5
@@ -78,7 +78,7 @@ def nodes(scenario: Scenario, scenario_file: Path, bag: Path, lockstep: bool = T
                  {'bag_path': str(bag), 'topics': list(scenario.record),
                   'discovery_timeout_s': 3600.0}),
         NodeSpec('quad_mocap_bridge', 'quad_mocap_bridge', 'bridge_node',
-                 {'body': 'quad', **sim_time, **_mocap_source(scenario)}),
+                 {'body': wire.DEFAULT_BODY, **sim_time, **_mocap_source(scenario)}),
         NodeSpec('quad_smc', 'quad_smc', 'smc_node',
                  {'scenario': path, 'trigger': 'sample', 'initial_state': 'scenario',
                   'telemetry_every': TELEMETRY_EVERY,
@@ -86,7 +86,7 @@ def nodes(scenario: Scenario, scenario_file: Path, bag: Path, lockstep: bool = T
                   'initialize_from_truth': not ideal, **_flight(scenario), **sim_time}),
         NodeSpec('quad_sim', 'quad_sim', 'sim_node',
                  {'scenario': path, 'lockstep': lockstep,
-                  'mocap_echo_topic': '' if ideal else POSE, **_start(scenario)}),
+                  'mocap_echo_topic': '' if ideal else wire.mocap_topic(), **_start(scenario)}),
     ]
     overrides = scenario.nodes or {}
     merged = {s.name: {**s.params, **overrides.get(s.name, {})} for s in specs}
@@ -98,33 +98,49 @@ def nodes(scenario: Scenario, scenario_file: Path, bag: Path, lockstep: bool = T
             for s in specs]
 
 
-#: What the controller publishes (``smc_node``).
-SMC_TOPICS = ('/quad_smc/motor_command', '/quad_smc/reference', '/quad_smc/wrench',
-              '/quad_smc/attitude_setpoint', '/quad_smc/sliding_surfaces', '/quad_smc/estimate',
-              '/quad_smc/flight_state', '/quad_smc/path/desired', '/quad_smc/path/actual')
-
-
 def _endpoints(name: str, p: dict[str, Any]) -> tuple[set[str], set[str]]:
-    """(published, subscribed) topics of one node of the suite, from its parameters."""
-    clock = {'/clock'} if p.get('use_sim_time') else set()
+    """(published, subscribed) topics of one node of the suite, from its parameters (each
+    node's ``/<node>/ready`` aside: :mod:`quad_core.nodes` gives every node its own)."""
+    clock = {wire.CLOCK.name} if p.get('use_sim_time') else set()
     if name == 'recorder':
         return set(), set(p['topics'])
     if name == 'quad_mocap_bridge':
-        body = p.get('output_topic') or f"/vrpn_mocap/{p['body']}/pose"
-        source = {p.get('input_topic', '/quad_sim/mocap/pose')} \
-            if p.get('source', 'topic') == 'topic' else set()
-        return {body, '/diagnostics'}, clock | source
+        return _bridge_endpoints(p, clock)
     if name == 'quad_smc':
-        if p['state_source'] == 'ground_truth':
-            inputs = {TRUTH}
-        else:
-            inputs = {p.get('pose_topic', POSE), p.get('imu_topic', '/quad_sim/imu')} | (
-                {TRUTH} if p.get('initialize_from_truth') else set())
-        return set(SMC_TOPICS), clock | inputs
-    mocap = set() if p.get('mocap_udp_port') else {'/quad_sim/mocap/pose'}
+        return _smc_endpoints(p, clock)
+    mocap = set() if p.get('mocap_udp_port') else {wire.SIM_MOCAP.name}
     echo = {p['mocap_echo_topic']} if p['lockstep'] and p['mocap_echo_topic'] else set()
-    return {'/clock', TRUTH, '/quad_sim/imu'} | mocap, \
-        {'/quad_smc/motor_command', '/quad_sim/disturbance'} | echo
+    return {wire.CLOCK.name, wire.TRUTH.name, wire.IMU.name} | mocap, \
+        {wire.MOTOR.name, wire.DISTURBANCE.name} | echo
+
+
+#: What the controller publishes at every output level; ``rates_thrust`` adds its body rates.
+SMC_PUBLISHED = tuple(t.name for t in wire.TOPICS.values()
+                      if 'quad_smc' in t.publishers and t is not wire.BODY_RATE
+                      and t is not wire.READY)
+
+
+def _smc_endpoints(p: dict[str, Any], clock: set[str]) -> tuple[set[str], set[str]]:
+    truth = wire.TRUTH.name
+    if p['state_source'] == 'ground_truth':
+        inputs = {truth}
+    else:
+        inputs = {p.get('pose_topic', wire.mocap_topic()), p.get('imu_topic', wire.IMU.name)} | (
+            {truth} if p.get('initialize_from_truth') else set())
+    rates = p.get('output.level', OutputConfig().level) == 'rates_thrust'
+    return set(SMC_PUBLISHED) | ({wire.BODY_RATE.name} if rates else set()), clock | inputs
+
+
+def _bridge_endpoints(p: dict[str, Any], clock: set[str]) -> tuple[set[str], set[str]]:
+    """The bridge's topics; with MAVLink setpoints, the controller's output level (the level's
+    setpoint topics are subscribed once it is heard, so they are no part of the start)."""
+    bodies = {p.get('output_topic') or wire.mocap_topic(p['body'])} | {
+        wire.mocap_topic(b) for b in p.get('udp.bodies', ())}
+    source = {p.get('input_topic', wire.SIM_MOCAP.name)} \
+        if p.get('source', 'topic') == 'topic' else set()
+    level = {p.get('mavlink.level_topic', wire.OUTPUT_LEVEL.name)} \
+        if p.get('mavlink.url') and p.get('mavlink.setpoints') else set()
+    return bodies | {wire.DIAGNOSTICS.name}, clock | source | level
 
 
 def _check_recorded(record: tuple[str, ...], endpoints: dict[str, tuple[set, set]]) -> None:

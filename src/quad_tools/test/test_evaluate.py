@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -13,10 +14,11 @@ from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
+from quad_core import wire
 from quad_core.rotation import euler_rates_from_body, quat_from_euler, wrap_angle
 from quad_tools import cli, evaluate
 from quad_tools.bag import BagWriter
-from quad_tools.evaluate import EvalError, Topics
+from quad_tools.evaluate import ODOMETRY, EvalError, Topics
 from quad_tools.report import CSV_COLUMNS
 
 T0 = 1_700_000_000 * 10**9
@@ -30,20 +32,17 @@ ROTOR_ORDER = [2, 0, 3, 1]  # motor message names in a shuffled order: rotor_3, 
 PLOTS = ('tracking', 'path_3d', 'control_inputs', 'sliding_surfaces', 'tracking_errors')
 # rclpy's type support imports rosidl_parser, whose lark imports sre_parse.
 pytestmark = pytest.mark.filterwarnings('ignore:module .sre_:DeprecationWarning')
-TYPES = {'/quad_sim/ground_truth': 'nav_msgs/msg/Odometry',
-         '/quad_smc/reference': 'geometry_msgs/msg/PoseStamped',
-         '/quad_smc/motor_command': 'sensor_msgs/msg/JointState',
-         '/quad_smc/wrench': 'geometry_msgs/msg/WrenchStamped',
-         '/quad_smc/attitude_setpoint': 'geometry_msgs/msg/QuaternionStamped',
-         '/quad_smc/sliding_surfaces': 'sensor_msgs/msg/JointState',
-         '/vrpn_mocap/quad/pose': 'geometry_msgs/msg/PoseStamped'}
+POSE = wire.mocap_topic()
+TYPES = {**{t.name: t.type_name for t in (wire.TRUTH, wire.REFERENCE, wire.MOTOR, wire.WRENCH,
+                                            wire.ATTITUDE, wire.SURFACES)},
+         POSE: wire.MOCAP.type_name}
 
 
 # --- messages ------------------------------------------------------------------------------------
 
-def stamped(msg, stamp: int):
+def stamped(msg, stamp: int, frame: str = wire.WORLD):
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10**9)
-    msg.header.frame_id = 'world'
+    msg.header.frame_id = frame
     return msg
 
 
@@ -57,6 +56,7 @@ def set_quat(q, euler) -> None:
 
 def odometry(stamp: int, position, euler, velocity, body_rate) -> Odometry:
     m = stamped(Odometry(), stamp)
+    m.child_frame_id = wire.BODY
     set_xyz(m.pose.pose.position, position)
     set_quat(m.pose.pose.orientation, euler)
     set_xyz(m.twist.twist.linear, velocity)
@@ -77,7 +77,7 @@ def joints(stamp: int, names, **arrays) -> JointState:
 
 
 def wrench(stamp: int, f: float, tau1: float, tau2: float, tau3: float) -> WrenchStamped:
-    m = stamped(WrenchStamped(), stamp)
+    m = stamped(WrenchStamped(), stamp, wire.BODY)
     m.wrench.force.z, m.wrench.torque.y, m.wrench.torque.x, m.wrench.torque.z = f, tau1, tau2, tau3
     return m
 
@@ -107,11 +107,11 @@ def surfaces(k: int) -> np.ndarray:
 def command_messages(s: int, k: int) -> dict[str, object]:
     """The controller's messages of step k, stamped s."""
     names = [f'rotor_{i + 1}' for i in ROTOR_ORDER]
-    return {'/quad_smc/motor_command': joints(s, names, effort=voltages(k)[ROTOR_ORDER],
+    return {wire.MOTOR.name: joints(s, names, effort=voltages(k)[ROTOR_ORDER],
                                               velocity=100 * voltages(k)[ROTOR_ORDER]),
-            '/quad_smc/wrench': wrench(s, 10.0 + k, 0.1, 0.2, 0.3),
-            '/quad_smc/attitude_setpoint': attitude(s, ATTITUDE_SP),
-            '/quad_smc/sliding_surfaces': joints(s, evaluate.SURFACES, position=surfaces(k))}
+            wire.WRENCH.name: wrench(s, 10.0 + k, 0.1, 0.2, 0.3),
+            wire.ATTITUDE.name: attitude(s, ATTITUDE_SP),
+            wire.SURFACES.name: joints(s, wire.SURFACE_NAMES, position=surfaces(k))}
 
 
 def flight_messages(n: int = N, optional: tuple[str, ...] = tuple(TYPES)[2:6],
@@ -127,9 +127,9 @@ def flight_messages(n: int = N, optional: tuple[str, ...] = tuple(TYPES)[2:6],
     for k, s in enumerate(int(v) for v in stamps):
         dx = 0.5 if t[k] < offset_until_s else OFFSET_M
         euler = (ROLL, PITCH, ref_yaw[k] + YAW_OFFSET)
-        out.append(('/quad_sim/ground_truth', odometry(s, ref_pos[k] + [dx, 0.0, 0.0], euler,
+        out.append((wire.TRUTH.name, odometry(s, ref_pos[k] + [dx, 0.0, 0.0], euler,
                                                        [0.1, 0.2, 0.3], BODY_RATE)))
-        out.append(('/quad_smc/reference', pose(s, ref_pos[k], (0.0, 0.0, ref_yaw[k]))))
+        out.append((wire.REFERENCE.name, pose(s, ref_pos[k], (0.0, 0.0, ref_yaw[k]))))
         streams = command_messages(s, k)
         out += [(topic, streams[topic]) for topic in streams if topic in optional]
     return out
@@ -240,14 +240,14 @@ def test_settle_and_divergence(tmp_path):
 # --- missing and partial topics ------------------------------------------------------------------
 
 def test_missing_optional_topics_leave_nan_and_still_plot(tmp_path):
-    bag = write_bag(tmp_path / 'bare', flight_messages(optional=('/quad_smc/wrench',)))
+    bag = write_bag(tmp_path / 'bare', flight_messages(optional=(wire.WRENCH.name,)))
     ev = evaluate.evaluate_bag(bag)
     assert np.all(np.isnan(ev.recording.voltage)) and np.all(np.isnan(ev.recording.surface))
     assert np.all(np.isnan(ev.recording.attitude_setpoint))
     assert np.all(np.isfinite(ev.recording.wrench))
     assert ev.report['rmse_m'] == pytest.approx(OFFSET_M, abs=1e-12)
     missing = [n for n in ev.notes if 'no messages on' in n]
-    assert len(missing) == 3 and any('/quad_smc/motor_command' in n for n in missing)
+    assert len(missing) == 3 and any(wire.MOTOR.name in n for n in missing)
     evaluate.write_evaluation(ev, tmp_path / 'out')
     for name in PLOTS:
         assert (tmp_path / 'out' / 'plots' / f'{name}.png').stat().st_size > 1000, name
@@ -257,8 +257,8 @@ def test_missing_optional_topics_leave_nan_and_still_plot(tmp_path):
 
 def test_optional_messages_match_by_exact_stamp_only(tmp_path):
     messages = [(t, m) for t, m in flight_messages(n=40)
-                if t != '/quad_smc/wrench' or m.wrench.force.z % 2 == 0]  # even k only
-    moved = next(m for t, m in messages if t == '/quad_smc/motor_command')
+                if t != wire.WRENCH.name or m.wrench.force.z % 2 == 0]  # even k only
+    moved = next(m for t, m in messages if t == wire.MOTOR.name)
     moved.header.stamp.nanosec += 1  # 1 ns off: no match
     rec, _, _ = evaluate.load_recording(write_bag(tmp_path / 'gaps', messages))
     force = rec.wrench[:, 0]
@@ -269,10 +269,10 @@ def test_optional_messages_match_by_exact_stamp_only(tmp_path):
 
 def test_wrong_optional_type_is_a_note_not_an_error(tmp_path):
     messages = [(t, m) for t, m in flight_messages(n=30, optional=())]
-    messages.append(('/quad_smc/wrench', pose(T0, [0, 0, 0], (0, 0, 0))))
-    types = {**TYPES, '/quad_smc/wrench': 'geometry_msgs/msg/PoseStamped'}
+    messages.append((wire.WRENCH.name, pose(T0, [0, 0, 0], (0, 0, 0))))
+    types = {**TYPES, wire.WRENCH.name: 'geometry_msgs/msg/PoseStamped'}
     ev = evaluate.evaluate_bag(write_bag(tmp_path / 'odd', messages, types=types))
-    about = [n for n in ev.notes if '/quad_smc/wrench' in n]
+    about = [n for n in ev.notes if wire.WRENCH.name in n]
     assert len(about) == 1 and about[0].startswith('warning: ')
     assert '/quad_smc/wrench is geometry_msgs/msg/PoseStamped' in about[0]
     assert np.all(np.isnan(ev.recording.wrench))
@@ -280,20 +280,75 @@ def test_wrong_optional_type_is_a_note_not_an_error(tmp_path):
 
 def test_missing_reference_names_the_bag_and_topic(tmp_path, capsys):
     bag = write_bag(tmp_path / 'no_ref', [(t, m) for t, m in flight_messages(n=20)
-                                          if t != '/quad_smc/reference'])
-    with pytest.raises(EvalError, match='/quad_smc/reference') as info:
+                                          if t != wire.REFERENCE.name])
+    with pytest.raises(EvalError, match=wire.REFERENCE.name) as info:
         evaluate.load_recording(bag)
-    assert str(bag) in str(info.value) and '/quad_sim/ground_truth' in str(info.value)
+    assert str(bag) in str(info.value) and wire.TRUTH.name in str(info.value)
     assert cli.main(['eval', str(bag), '--out', str(tmp_path / 'out')]) == 2
     err = capsys.readouterr().err
-    assert 'no_ref' in err and '/quad_smc/reference' in err and 'required' in err
+    assert 'no_ref' in err and wire.REFERENCE.name in err and 'required' in err
     assert not (tmp_path / 'out').exists()
 
 
 def test_wrong_pose_type_is_an_error(tmp_path):
     bag = write_bag(tmp_path / 'wrong', flight_messages(n=20))
     with pytest.raises(EvalError, match='/quad_smc/motor_command is sensor_msgs/msg/JointState'):
-        evaluate.load_recording(bag, Topics(pose='/quad_smc/motor_command', motor='/unused'))
+        evaluate.load_recording(bag, Topics(pose=wire.MOTOR.name, motor='/unused'))
+
+
+# --- the wire contract: a message off it fails loudly, naming the topic and the field -----------
+
+def test_a_renamed_joint_fails_naming_the_topic_and_field(tmp_path, capsys):
+    """Before the contract, a surface named otherwise left its column NaN, silently."""
+    messages = flight_messages(n=20)
+    for topic, msg in messages:
+        if topic == wire.SURFACES.name:
+            msg.name = [*wire.SURFACE_NAMES[:5], 's_yaw']
+    bag = write_bag(tmp_path / 'renamed', messages)
+    with pytest.raises(EvalError, match=r'renamed: /quad_smc/sliding_surfaces: name: .*s_yaw'):
+        evaluate.load_recording(bag)
+    assert cli.main(['eval', str(bag), '--out', str(tmp_path / 'out')]) == 2
+    assert '/quad_smc/sliding_surfaces: name: ' in capsys.readouterr().err
+
+
+def test_a_renamed_field_fails_naming_the_topic_and_field(tmp_path, monkeypatch):
+    """rosbags builds its message classes from the bag's own definitions: a motor command whose
+    definition calls its voltages ``efforts`` has no ``effort``, and eval says so."""
+    real = evaluate.deserialize
+
+    def renamed(reader, data, type_name):
+        msg = real(reader, data, type_name)
+        if type_name != wire.MOTOR.type_name or 'rotor_1' not in msg.name:
+            return msg
+        return SimpleNamespace(header=msg.header, name=msg.name, efforts=msg.effort,
+                               velocity=msg.velocity)
+
+    monkeypatch.setattr(evaluate, 'deserialize', renamed)
+    bag = write_bag(tmp_path / 'efforts', flight_messages(n=20))
+    with pytest.raises(EvalError, match='/quad_smc/motor_command: effort: no such field'):
+        evaluate.load_recording(bag)
+
+
+def test_a_wrench_in_another_frame_fails_naming_it(tmp_path):
+    messages = flight_messages(n=20)
+    for topic, msg in messages:
+        if topic == wire.WRENCH.name:
+            msg.header.frame_id = wire.WORLD
+    with pytest.raises(EvalError, match="/quad_smc/wrench: header.frame_id: expected 'base_link'"):
+        evaluate.load_recording(write_bag(tmp_path / 'frames', messages))
+
+
+def test_a_pose_topic_from_elsewhere_keeps_its_own_frames(tmp_path):
+    """A vehicle's Odometry names its frames its own way: only the contract's topics are held
+    to the contract's frames."""
+    messages = []
+    for topic, msg in flight_messages(n=20, optional=()):
+        if topic == wire.TRUTH.name:
+            topic, msg.header.frame_id, msg.child_frame_id = '/odom', 'odom', 'base_footprint'
+        messages.append((topic, msg))
+    bag = write_bag(tmp_path / 'odom', messages, types={**TYPES, '/odom': ODOMETRY})
+    rec, _, _ = evaluate.load_recording(bag, Topics(pose='/odom'))
+    np.testing.assert_allclose(rec.velocity, np.tile([0.1, 0.2, 0.3], (20, 1)))
 
 
 def test_not_a_bag_is_an_error(tmp_path):
@@ -310,14 +365,14 @@ def test_pose_stamped_is_held_and_differentiated(tmp_path):
     """120 Hz mocap, 3 ms after the 100 Hz reference: the latest pose at or before each step."""
     pose_ns = T0 + 3_000_000 + np.arange(240) * 8_333_333
     ref_ns = T0 + np.arange(200) * PERIOD_NS
-    messages = [('/vrpn_mocap/quad/pose', pose(int(s), [(s - T0) / 1e9, 0.5, 1.0],
+    messages = [(POSE, pose(int(s), [(s - T0) / 1e9, 0.5, 1.0],
                                                (0.0, 0.0, 0.2 * (s - T0) / 1e9)))
                 for s in pose_ns]
-    messages += [('/quad_smc/reference', pose(int(s), [(s - T0) / 1e9, 0.5, 1.0], (0, 0, 0)))
+    messages += [(wire.REFERENCE.name, pose(int(s), [(s - T0) / 1e9, 0.5, 1.0], (0, 0, 0)))
                  for s in ref_ns]
     messages.sort(key=lambda tm: tm[1].header.stamp.sec * 10**9 + tm[1].header.stamp.nanosec)
     bag = write_bag(tmp_path / 'mocap', messages)
-    ev = evaluate.evaluate_bag(bag, topics=Topics(pose='/vrpn_mocap/quad/pose'))
+    ev = evaluate.evaluate_bag(bag, topics=Topics(pose=POSE))
     rec = ev.recording
     assert any('1 reference samples precede the first pose' in n for n in ev.notes)
     assert len(rec.t) == 199 and rec.t[0] == 0.01  # t still counts from the first reference
@@ -358,7 +413,7 @@ def test_hold_is_nan_before_the_first_pose():
 
 def test_a_gap_on_the_pose_topic_is_noted(tmp_path):
     messages = [(t, m) for k, (t, m) in enumerate(flight_messages(n=100, optional=()))
-                if not (t == '/quad_sim/ground_truth' and 40 <= k // 2 < 70)]
+                if not (t == wire.TRUTH.name and 40 <= k // 2 < 70)]
     ev = evaluate.evaluate_bag(write_bag(tmp_path / 'gap', messages))
     assert any('held up to 0.3 s old' in n for n in ev.notes)
     np.testing.assert_array_equal(ev.recording.position[40:70], ev.recording.position[[39]] *
@@ -378,22 +433,22 @@ def test_a_sqlite3_bag_gives_the_same_report(full, tmp_path):
 
     _, mcap_bag, out = full
     expected = json.loads((out / 'report.json').read_text())
-    types = {**TYPES, '/vrpn_mocap/quad/pose': 'geometry_msgs/msg/PoseWithCovarianceStamped'}
+    types = {**TYPES, POSE: 'geometry_msgs/msg/PoseWithCovarianceStamped'}
     store = get_typestore(Stores.ROS2_JAZZY)
     bag = tmp_path / 'circle_flight'
     with Writer(bag, version=9, storage_plugin=StoragePlugin.SQLITE3) as writer:
         conns = {}
         for topic, msg in flight_messages():
-            if topic == '/quad_sim/ground_truth':  # the same pose, without the twist
+            if topic == wire.TRUTH.name:  # the same pose, without the twist
                 odom, msg = msg, PoseWithCovarianceStamped(header=msg.header)
                 msg.pose.pose = odom.pose.pose
-                topic = '/vrpn_mocap/quad/pose'
+                topic = POSE
             if topic not in conns:
                 conns[topic] = writer.add_connection(topic, types[topic], typestore=store)
             stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
             writer.write(conns[topic], stamp, serialize_message(msg))
     assert any(bag.glob('*.db3'))
-    ev = evaluate.evaluate_bag(bag, topics=Topics(pose='/vrpn_mocap/quad/pose'))
+    ev = evaluate.evaluate_bag(bag, topics=Topics(pose=POSE))
     r = json.loads(json.dumps(evaluate.report._jsonable(ev.report)))
     assert r == expected
     t = ev.recording.t[2:-2]
