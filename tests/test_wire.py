@@ -136,7 +136,7 @@ def test_a_shared_stamp_is_used_as_it_is():
 
 
 def test_the_wrench_carries_the_papers_torques_about_the_body_axes():
-    """τ1 is about body y, τ2 about body x (eq. (2), errata item 1)."""
+    """τ1 is about body y, τ2 about body x (eq. (2), docs/errata.md item 1)."""
     msg = wire.encode_wrench(0.0, 20.0, [0.1, 0.2, 0.3])
     t = msg.wrench.torque
     assert (msg.wrench.force.z, t.x, t.y, t.z) == (20.0, 0.2, 0.1, 0.3)

@@ -1,7 +1,7 @@
 # The AscTec Pelican of the paper's Section 4. The paper gives the mass, the arm, the motors
 # (X2212 KV980 on 3S, 0–11.1 V, speed linear in voltage), "thrust efficiency 3.6e-2" and
 # "drag efficiency 1.8e-2" (units not given). Everything else is chosen here, with its source
-# (errata.md, Section 4).
+# (docs/errata.md, Section 4).
 name: pelican
 mass_kg: 1.63                      # Section 4: total weight
 gravity_m_s2: 9.81

@@ -1,4 +1,5 @@
-"""The signal distributor of eq. (2), as corrected in errata item 1, and its inverse.
+"""The signal distributor of eq. (2), as corrected in errata item 1, and its inverse
+(docs/errata.md).
 
 Rows are (F, τ1, τ2, τ3): total thrust, pitch torque about body y, roll torque about body x and
 yaw torque. With rotor i at body (x_i, y_i) and spin s_i (−1 counter-clockwise seen from above,

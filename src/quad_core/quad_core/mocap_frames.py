@@ -3,7 +3,7 @@
 Quaternions are (w, x, y, z) Hamilton, rotating body vectors into the world, as everywhere in the
 suite. Every function takes arrays with any leading shape, so a whole file converts in one call.
 
-- Vicon angles are Euler XYZ, R = Rx(rx)·Ry(ry)·Rz(rz) (``formats.md``), not the Z-Y-X angles of
+- Vicon angles are Euler XYZ, R = Rx(rx)·Ry(ry)·Rz(rz) (docs/vicon.md), not the Z-Y-X angles of
   :mod:`quad_core.rotation`.
 - A Y-up source (OptiTrack Motive's default) is turned into Z-up by +90° about x: its
   (x, y, z) is ENU (x, −z, y). The same rotation is applied to the body axes, so a body

@@ -1,6 +1,6 @@
 """Vicon Tracker "UDP Object Stream": encoder and a parser that never raises.
 
-Layout (``formats.md``; inferred from open-source parsers that agree, no official document):
+Layout (docs/vicon.md; inferred from open-source parsers that agree, no official document):
 packed little-endian ``uint32 FrameNumber; uint8 ItemsInBlock;`` then per item ``uint8 ItemID;
 uint16 ItemDataSize;`` and ``ItemDataSize`` bytes. An object item (ID 0, 72 bytes) holds
 ``char ItemName[24]`` (NUL-padded), ``float64 TransX, TransY, TransZ`` (mm) and ``float64 RotX,

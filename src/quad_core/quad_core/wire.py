@@ -6,7 +6,7 @@ the wiring, eval and replay take them from here, and the nodes create their endp
 through :func:`advertise` and :func:`subscribe`.
 
 Frames follow REP-103: ``world`` is ENU, ``base_link`` is FLU. The paper's torques are τ1 about
-body y (pitch), τ2 about body x (roll) and τ3 about z (eq. (2), errata item 1), so a
+body y (pitch), τ2 about body x (roll) and τ3 about z (eq. (2), docs/errata.md item 1), so a
 wrench carries force.z = F and torque = (τ2, τ1, τ3) about body (x, y, z).
 
 Each value kind has ``encode_*`` (values → message) and ``decode_*`` (message → values). The

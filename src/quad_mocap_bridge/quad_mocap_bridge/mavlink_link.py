@@ -22,7 +22,8 @@ it sends:
   is forwarded (counted in ``pose_stamps_rebased``).
 
 Signing (MAVLink 2 only): with a key every outgoing frame is signed; with ``require_signing``
-every incoming frame that is unsigned or badly signed is rejected and counted.
+every incoming frame that is unsigned or badly signed is rejected and counted. Each message,
+field by field: docs/mavlink.md.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ from pymavlink import mavutil
 from quad_core.config import ConfigError, spec
 from quad_core.types import OUTPUT_LEVELS
 
-#: rpy(π, 0, π/2) and rpy(π, 0, 0), as MAVROS and px4_ros_com write them (formats.md, Frames).
+#: rpy(π, 0, π/2) and rpy(π, 0, 0), as MAVROS and px4_ros_com write them (docs/mavlink.md, Frames).
 NED_ENU_Q = np.array([0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0])
 AIRCRAFT_BASELINK_Q = np.array([0.0, 1.0, 0.0, 0.0])
 #: Connection strings that open a network link; anything else must be a serial device.

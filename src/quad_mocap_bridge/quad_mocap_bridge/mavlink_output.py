@@ -8,8 +8,8 @@ stamps onto its own).
 
 With ``mavlink.setpoints`` the bridge forwards the controller's setpoints at the level the
 controller announces on ``/quad_smc/output_level`` (latched: its ``output.level`` parameter,
-the one choice), from these topics (:mod:`quad_core.wire`), the halves of one step paired by
-their common stamp:
+the one choice), from these topics (:mod:`quad_core.wire`; the messages sent: docs/mavlink.md),
+the halves of one step paired by their common stamp:
 
 - ``voltages``: ``/quad_smc/motor_command`` (effort = V), as V / V_max;
 - ``thrust_torques``: ``/quad_smc/wrench`` (force.z = F, torque about body x, y, z);

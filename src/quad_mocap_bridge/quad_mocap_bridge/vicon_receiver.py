@@ -3,7 +3,7 @@ numbering and stamps, the bodies that get topics, and the occlusion rules of a s
 no occlusion flag.
 
 Tracker sends no "occluded" bit: a lost object is either missing from the frame or repeats its
-last pose bit for bit (``formats.md``). Both are counted per body and not passed on; frame gaps,
+last pose bit for bit (docs/vicon.md). Both are counted per body and not passed on; frame gaps,
 repeats, restarts and implausible jumps come from the frame numbers against the receive clock
 (:class:`~quad_core.vicon_stream.StreamCounters`).
 

@@ -1,4 +1,5 @@
-"""The two plants of errata item 10, integrated with fixed-step RK4, batched over vehicles.
+"""The two plants of errata item 10 (docs/errata.md), integrated with fixed-step RK4, batched
+over vehicles.
 
 State rows have 17 entries, shared by both models:
 - 0–2 position (m) and 3–5 velocity (m/s) in the world ENU frame;

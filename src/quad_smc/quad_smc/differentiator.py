@@ -1,4 +1,4 @@
-"""Desired-angle derivatives θ̇_d, θ̈_d, φ̇_d, φ̈_d (errata item 8).
+"""Desired-angle derivatives θ̇_d, θ̈_d, φ̇_d, φ̈_d (errata item 8, docs/errata.md).
 
 The converter (4) gives θ_d and φ_d but not their derivatives. A second-order command filter
 

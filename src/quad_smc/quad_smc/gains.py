@@ -1,4 +1,5 @@
-"""Switching gains from the uncertainty bounds of eq. (13), corrected as in errata item 5.
+"""Switching gains from the uncertainty bounds of eq. (13), corrected as in errata item 5
+(docs/errata.md).
 
 For a channel with sliding surface s, V = s²/2 decreases at least as fast as β0|s|/m (or /I)
 when β covers every model mismatch term of ṡ. The terms that carry a tracking error |e| make

@@ -1,6 +1,7 @@
 """Reaching laws: the switching term subtracted from the nominal controller in eq. (11).
 
-The paper uses β·sign(s). Errata item 7 adds the standard alternatives, selectable per preset.
+The paper uses β·sign(s). Errata item 7 (docs/errata.md) adds the standard alternatives,
+selectable per preset.
 """
 
 from __future__ import annotations

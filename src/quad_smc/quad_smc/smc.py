@@ -1,4 +1,5 @@
-"""The control law of Section 2 as stages, one vehicle at a time, as numba kernels.
+"""The control law of Section 2 as stages, one vehicle at a time, as numba kernels (the errata
+items cited below: docs/errata.md).
 
 Each stage reads named records and returns a named record (a NamedTuple, or a
 :data:`quad_core.types.COMMAND` field set), so any prefix of the chain can be used alone:
