@@ -1,6 +1,6 @@
 """The wire contract (quad_core.wire): the table, the codecs both ways, strict decoding, and that
-the nodes and the wiring say what the table says. Pure: no ROS graph (rclpy messages are built
-without rclpy.init)."""
+the nodes, the wiring and docs/wire.md say what the table says. Pure: no ROS graph (rclpy
+messages are built without rclpy.init)."""
 
 from __future__ import annotations
 
@@ -344,3 +344,13 @@ def test_each_node_uses_the_topics_the_contract_gives_it():
                    and isinstance(n.value, str) and re.fullmatch(r'/[a-z_]+(/[a-z_<>]+)+', n.value)]
         assert not strings, (path, strings)
 
+
+# --- docs/wire.md ------------------------------------------------------------------------------
+
+def test_docs_wire_md_lists_exactly_the_contracts_topics():
+    """docs/wire.md holds the table as the contract renders it (regenerate it with
+    ``python -c 'from quad_core import wire; print(wire.table_markdown())'``)."""
+    text = (ROOT / 'docs' / 'wire.md').read_text()
+    assert wire.table_markdown() in text
+    rows = re.findall(r'^\| `(/[^`]+)` \| ([^ |]+) \| ([a-z]+) \|', text, re.MULTILINE)
+    assert rows == [(t.name, t.type_name, t.qos) for t in wire.TOPICS.values()]

@@ -3,7 +3,8 @@
 :data:`TOPICS` names each topic with its message type, QoS role, the ``header.frame_id`` it
 carries where the contract fixes one, the nodes at either end and what it means; every node,
 the wiring, eval and replay take them from here, and the nodes create their endpoints only
-through :func:`advertise` and :func:`subscribe`.
+through :func:`advertise` and :func:`subscribe`. ``docs/wire.md`` is this table in words
+(``tests/test_wire.py`` checks that they agree).
 
 Frames follow REP-103: ``world`` is ENU, ``base_link`` is FLU. The paper's torques are τ1 about
 body y (pitch), τ2 about body x (roll) and τ3 about z (eq. (2), docs/errata.md item 1), so a
@@ -574,3 +575,29 @@ def decode_text(msg: Any, topic: Topic) -> str:
         raise WireError(f'{topic.name}: data: expected one of {", ".join(words)}, got {value!r}')
     return value
 
+
+# --- the contract in words (docs/wire.md) ------------------------------------------------------
+
+def _profile_words(profile: QoSProfile) -> str:
+    return (f'keep last {profile.depth}, {profile.reliability.name.lower()}, '
+            f'{profile.durability.name.lower()}')
+
+
+def _frames(topic: Topic) -> str:
+    frames = [f'`{f}`' for f in (topic.frame, topic.child_frame) if f is not None]
+    return ' / '.join(frames) or '—'
+
+
+def table_markdown() -> str:
+    """The topic table and the QoS roles as docs/wire.md writes them."""
+    rows = ['| topic | type | QoS | frame | from → to | what it carries |',
+            '|---|---|---|---|---|---|']
+    for t in TOPICS.values():
+        ends = f'{", ".join(t.publishers) or "an operator"} → {", ".join(t.subscribers) or "—"}'
+        rows.append(f'| `{t.name}` | {t.type_name} | {t.qos} | {_frames(t)} | {ends} | '
+                    f'{t.meaning} |')
+    rows += ['', '| QoS role | profile |', '|---|---|']
+    rows.append('| sensor | ' + '; '.join(f'`sensor_qos: {k}`: {_profile_words(p)}'
+                                          for k, p in SENSOR_QOS.items()) + ' |')
+    rows += [f'| {role} | {_profile_words(p)} |' for role, p in QOS.items()]
+    return '\n'.join(rows) + '\n'
