@@ -32,6 +32,7 @@ from numba import njit, prange
 
 from quad_core.config import spec
 from quad_core.jit import serial_and_parallel
+from quad_core.rotation import wrap_angle
 from quad_core.types import FLIGHT_STATES, REFERENCE, VehicleState
 from quad_smc.trajectory import Trajectory
 
@@ -381,11 +382,6 @@ PARALLEL_FROM = 64
 # --- the mission ---------------------------------------------------------------------------------
 
 @njit(cache=True)
-def _wrap(angle: float) -> float:
-    return math.atan2(math.sin(angle), math.cos(angle))
-
-
-@njit(cache=True)
 def _copy(a, r) -> None:
     for k in range(3):
         r.position[k], r.velocity[k], r.acceleration[k] = (a.position[k], a.velocity[k],
@@ -411,7 +407,7 @@ def _between(table, i: int, s: float, h: float, on_grid: float, out, k: int) -> 
         r.velocity[j] = (h00 * a.velocity[j] + h10 * a.acceleration[j] + h01 * b.velocity[j]
                          + h11 * b.acceleration[j])
         r.acceleration[j] = (1.0 - s) * a.acceleration[j] + s * b.acceleration[j]
-    yaw_b = a.yaw + _wrap(b.yaw - a.yaw)
+    yaw_b = a.yaw + wrap_angle(b.yaw - a.yaw)
     r.yaw = h00 * a.yaw + h10 * a.yaw_rate + h01 * yaw_b + h11 * b.yaw_rate
     r.yaw_rate = (h00 * a.yaw_rate + h10 * a.yaw_acceleration + h01 * b.yaw_rate
                   + h11 * b.yaw_acceleration)
