@@ -103,9 +103,9 @@ rows:
                           accel_m_s2: [0.0, 0.0, 100.0], gyro_rad_s: [10.0, 0.0, 0.0]}]}
     must: {stays_in_mission: true, max_error_m: 0.1}
   - name: stuck IMU
-    injects: for 0.5 s from 2 s, the IMU repeats its sample bit for bit
+    injects: for 2 s from 2 s, the IMU repeats its sample bit for bit
     faults:
-      sensing: {faults: [{sensor: imu, kind: freeze, start_s: 2.0, duration_s: 0.5}]}
+      sensing: {faults: [{sensor: imu, kind: freeze, start_s: 2.0, duration_s: 2.0}]}
     must: {stays_in_mission: true, max_error_m: 0.1}
   - name: gyro bias step
     injects: from 2 s on, the gyro reads 0.05 rad/s (2.9 °/s) high on every axis

@@ -21,22 +21,13 @@ from quad_tools.scenario import load_scenario
 
 MATRIX, SOURCE = faults.load_matrix()
 HEADLESS = [r.name for r in MATRIX.rows if not r.suite]
-#: Rows that fail today, each for a reason found by the matrix; strict, so a fix turns them red
-#: until the mark goes.
-KNOWN = {
-    'stuck IMU': 'one stuck IMU leaves no rate feedback: 0.5 s of repeated samples swing '
-                 'the Pelican 1.3 m off its hover; stand-ins tried (zero rates, rates from the '
-                 '100 Hz mocap) swing it 1.2-1.5 m',
-}
 
 
 def _row(name: str) -> faults.Row:
     return next(r for r in MATRIX.rows if r.name == name)
 
 
-@pytest.mark.parametrize('name', [
-    pytest.param(n, marks=pytest.mark.xfail(reason=KNOWN[n], strict=True)) if n in KNOWN else n
-    for n in HEADLESS])
+@pytest.mark.parametrize('name', HEADLESS)
 def test_each_headless_row_holds(name):
     result = faults.fly_row(MATRIX, _row(name), str(SOURCE))
     assert result.checks[0].must.startswith('commands finite')

@@ -36,6 +36,16 @@ Trust (every rejection is counted in :attr:`StateEstimator.rejected`, by reason)
 - Reset: ``reset_poses`` gated poses in a row that agree with each other (a plausible speed and
   turn rate between them) mean the estimate, not the poses, is wrong: the state is reset to the
   newest (position, attitude, the velocity between the first and the last), counted and logged.
+- Stuck IMU: a gyro (or accelerometer) that repeats its sample bit for bit
+  ``stuck_imu_repeats`` times in a row has stopped (a real one's noise never repeats three
+  axes at once: the ADIS16448's 7.6 mrad/s against its 0.3 mrad/s step). Given the rotor model
+  (:func:`rotor_model`), its samples are then replaced, counted as ``imu_stuck``: the rates by
+  I ω̇ = τ − ω × I ω with τ from the commanded rotor speeds through the motor lag and eq. (2),
+  the specific force by the rotors' thrust over the mass. While the gyro works, the angular
+  acceleration the model misses (a weak motor, an inertia error) is learnt from the gyro's
+  change over ``disturbance_learn_s``; once stuck, each pose corrects the attitude, the rate
+  and that disturbance with the attitude innovation, a third-order observer (no gyro-bias
+  learning meanwhile). Without a model the stuck sample is taken as it is.
 """
 
 from __future__ import annotations
@@ -61,16 +71,21 @@ from quad_core.types import VehicleState
 POS, VEL, ABIAS, COV, QUAT, GBIAS, SIZE = 0, 3, 6, 9, 90, 94, 97
 #: Packed constants of the kernels (C_PMIN and C_PMAX: three each).
 (C_ACCEL, C_WALK, C_POS, C_KP, C_KI, C_G, C_TIMEOUT, C_V0, C_B0, C_LAG, C_FUTURE, C_GYRO_FS,
- C_ACCEL_FS, C_GATE_POS, C_GATE_ATT, C_SPEED, C_PMIN, C_PMAX, C_SIZE) = (*range(16), 16, 19, 22)
+ C_ACCEL_FS, C_GATE_POS, C_GATE_ATT, C_SPEED, C_STUCK_KP, C_STUCK_KW, C_STUCK_KD, C_LEARN,
+ C_PMIN, C_PMAX, C_SIZE) = (*range(20), 20, 23, 26)
+#: The rotor model of a stuck IMU's stand-in (:func:`rotor_model`): the inertia (Ix, Iy, Iz),
+#: the mass, the motor time constant, k_f and the (3, 4) map from squared rotor speeds to
+#: body torques.
+M_INERTIA, M_MASS, M_LAG, M_KF, M_TORQUE, M_SIZE = 0, 3, 4, 5, 6, 18
 #: Columns of :attr:`StateEstimator.rejected`: inputs rejected by reason, then the re-anchorings
 #: of the IMU clock and the resets to the mocap pose.
 REJECTIONS = ('imu_invalid', 'imu_out_of_order', 'mocap_invalid', 'mocap_out_of_order',
               'mocap_too_old', 'imu_future', 'imu_out_of_range', 'mocap_future',
               'mocap_out_of_range', 'mocap_before_imu', 'mocap_position_gate',
-              'mocap_attitude_gate', 'imu_reanchored', 'mocap_reset')
+              'mocap_attitude_gate', 'imu_reanchored', 'mocap_reset', 'imu_stuck')
 (IMU_INVALID, IMU_ORDER, MOCAP_INVALID, MOCAP_ORDER, MOCAP_OLD, IMU_FUTURE, IMU_RANGE,
  MOCAP_FUTURE, MOCAP_RANGE, MOCAP_NO_IMU, MOCAP_POS_GATE, MOCAP_ATT_GATE, IMU_REANCHOR,
- MOCAP_RESET) = range(14)
+ MOCAP_RESET, IMU_STUCK) = range(15)
 #: Stamps closer than this are the same instant, s.
 TIME_EPS = 1e-9
 #: A pose quaternion's norm may differ from 1 by this (a float32 round trip is far inside).
@@ -134,6 +149,18 @@ class EstimatorConfig:
     reset_poses: int = spec(5, low=2, high=1000)
     #: The fastest the vehicle moves, for gated poses to agree with each other.
     max_speed_m_s: float = spec(20.0, low=0.0, low_open=True, high=1000.0, unit='m/s')
+    #: Samples in a row of the gyro (or the accelerometer) equal, bit for bit, to the one
+    #: before, that mean it is stuck.
+    stuck_imu_repeats: int = spec(2, low=1, high=1000)
+    #: While the gyro is stuck, per radian of a pose's attitude innovation and per second:
+    #: the share taken into the attitude, the rate and the disturbance correction (a
+    #: third-order observer, s³ + k_a s² + k_w s + k_d = (s + 10)³ at the defaults).
+    stuck_attitude_gain_per_s: float = spec(30.0, low=0.0, high=1e6, unit='1/s')
+    stuck_rate_gain_per_s2: float = spec(300.0, low=0.0, high=1e9, unit='1/s²')
+    stuck_disturbance_gain_per_s3: float = spec(1000.0, low=0.0, high=1e12, unit='1/s³')
+    #: While the gyro works: the time constant over which the angular acceleration the rotor
+    #: model misses (a weak motor, an inertia error) is learnt, for a stuck gyro to start from.
+    disturbance_learn_s: float = spec(0.5, low=0.0, low_open=True, high=1e3, unit='s')
 
     def __post_init__(self) -> None:
         for axis, (low, high) in enumerate(zip(self.pose_min_m, self.pose_max_m)):
@@ -155,8 +182,23 @@ def _constants(cfg: EstimatorConfig, gravity: float) -> np.ndarray:
     c[C_GYRO_FS] = math.radians(cfg.gyro_range_deg_s)
     c[C_ACCEL_FS] = cfg.accel_range_g * STANDARD_GRAVITY
     c[C_GATE_POS], c[C_GATE_ATT] = cfg.position_gate_chi2, cfg.attitude_gate_rad
+    c[C_STUCK_KP], c[C_STUCK_KW] = cfg.stuck_attitude_gain_per_s, cfg.stuck_rate_gain_per_s2
+    c[C_STUCK_KD], c[C_LEARN] = cfg.stuck_disturbance_gain_per_s3, cfg.disturbance_learn_s
     c[C_PMIN:C_PMIN + 3], c[C_PMAX:C_PMAX + 3] = cfg.pose_min_m, cfg.pose_max_m
     return c
+
+
+def rotor_model(inertia_kg_m2: tuple[float, ...], mass_kg: float, time_constant_s: float,
+                mixer: np.ndarray, thrust_coefficient: float) -> np.ndarray:
+    """The rotor model a stuck IMU's stand-in flies on: the body inertia and mass, the motor
+    lag, k_f and the torques (about body x, y, z) of squared rotor speeds, from eq. (2)'s
+    mixer rows (F, τ1 about y, τ2 about x, τ3)."""
+    model = np.zeros(M_SIZE)
+    model[M_INERTIA:M_INERTIA + 3] = inertia_kg_m2
+    model[M_MASS], model[M_LAG], model[M_KF] = mass_kg, time_constant_s, thrust_coefficient
+    torque = thrust_coefficient * np.asarray(mixer, dtype=float)[[2, 1, 3]]
+    model[M_TORQUE:M_SIZE] = torque.ravel()
+    return model
 
 
 # --- quaternion and filter kernels ----------------------------------------------------------------
@@ -309,18 +351,22 @@ def _start(s: np.ndarray, z: np.ndarray, qm: np.ndarray, c: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def _correct(s: np.ndarray, z: np.ndarray, qm: np.ndarray, since: float, c: np.ndarray) -> None:
-    """Apply one pose: KF position update, complementary attitude and gyro-bias update."""
+def _correct(s: np.ndarray, z: np.ndarray, qm: np.ndarray, dt: float, c: np.ndarray,
+             stuck: bool) -> tuple:
+    """Apply one pose dt after the last: KF position update, complementary attitude and
+    gyro-bias update (with a stuck gyro: the observer's attitude gain, no bias learning).
+    Returns the attitude innovation, a body-frame rotation vector."""
     _kf_correct(s, z, c[C_POS] ** 2)
     q = _quat(s)
     e = _qlog(_qmul((q[0], -q[1], -q[2], -q[3]), (qm[0], qm[1], qm[2], qm[3])))
-    dt = min(since, c[C_TIMEOUT])
-    k = min(1.0, c[C_KP] * dt)
+    k = min(1.0, (c[C_STUCK_KP] if stuck else c[C_KP]) * dt)
     _set_quat(s, _qmul(q, _qexp(k * e[0], k * e[1], k * e[2])))
-    angle = math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2)
-    learn = min(1.0, BIAS_LEARN_RAD / angle) if angle > 0.0 else 1.0
-    for j in range(3):
-        s[GBIAS + j] -= c[C_KI] * dt * learn * e[j]
+    if not stuck:
+        angle = math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2)
+        learn = min(1.0, BIAS_LEARN_RAD / angle) if angle > 0.0 else 1.0
+        for j in range(3):
+            s[GBIAS + j] -= c[C_KI] * dt * learn * e[j]
+    return e
 
 
 @njit(cache=True)
@@ -451,10 +497,75 @@ def _reanchor(i: int, hist: tuple, run_t: np.ndarray, run_u: np.ndarray, pose_t:
 
 
 @njit(cache=True)
-def _imu_step(t: float, samples: np.ndarray, hist: tuple, clock: np.ndarray,
-              run_t: np.ndarray, run_u: np.ndarray, run_n: np.ndarray, pose_t: np.ndarray,
-              order_t: np.ndarray, c: np.ndarray, rejected: np.ndarray,
-              scratch: np.ndarray) -> None:
+def _repeats(i: int, u: np.ndarray, sensor: int, watch: tuple) -> bool:
+    """Count sensor's (0 gyro, 1 accelerometer) repeats of its last sample, bit for bit;
+    whether it is stuck."""
+    raw, repeats = watch[0], watch[1]
+    k = 3 * sensor
+    same = u[k] == raw[i, k] and u[k + 1] == raw[i, k + 1] and u[k + 2] == raw[i, k + 2]
+    raw[i, k:k + 3] = u[k:k + 3]
+    repeats[i, sensor] = repeats[i, sensor] + 1 if same else 0
+    return repeats[i, sensor] >= watch[3]
+
+
+@njit(cache=True)
+def _watch_imu(i: int, u: np.ndarray, dt: float, hist: tuple, command: np.ndarray,
+               watch: tuple, model: np.ndarray, c: np.ndarray,
+               rejected: np.ndarray) -> np.ndarray:
+    """The sample u dt after the newest, or, with a stuck gyro or accelerometer, u with the
+    rotor model's rates or specific force in its place (see the module docstring).
+    ``command``: the rotor speeds commanded over the step, rad/s."""
+    rotor = watch[2]
+    keep = math.exp(-dt / model[M_LAG]) if model[M_LAG] > 0.0 else 0.0
+    lift = 0.0
+    for r in range(4):  # the motors' first-order lag
+        w = command[r] if math.isfinite(command[r]) else 0.0
+        rotor[i, r] = w + keep * (rotor[i, r] - w)
+        lift += model[M_KF] * rotor[i, r] ** 2
+    gyro, accel = _repeats(i, u, 0, watch), _repeats(i, u, 1, watch)
+    if model[M_MASS] <= 0.0:  # no model: a stuck value is taken as it is
+        return u
+    prev, s = hist[1][i, hist[3][i]], hist[2][i, hist[3][i]]
+    alpha = _model_acceleration(prev, s, rotor[i], model)
+    disturbance = watch[5][i]
+    if not gyro:  # learn what the model misses: the gyro's change less the model's
+        k = min(1.0, dt / c[C_LEARN])
+        for a in range(3):
+            disturbance[a] += k * ((u[a] - prev[a]) / dt - alpha[a] - disturbance[a])
+    if not (gyro or accel):
+        return u
+    rejected[i, IMU_STUCK] += 1
+    out = u.copy()
+    if accel:  # thrust along body z, plus the bias the filter removes again
+        out[3], out[4], out[5] = s[ABIAS], s[ABIAS + 1], lift / model[M_MASS] + s[ABIAS + 2]
+    if gyro:
+        for a in range(3):
+            out[a] = prev[a] + dt * (alpha[a] + disturbance[a])
+    return out
+
+
+@njit(cache=True)
+def _model_acceleration(prev: np.ndarray, s: np.ndarray, rotor: np.ndarray,
+                        model: np.ndarray) -> tuple:
+    """ω̇ = I⁻¹ (τ − ω × I ω) at the bias-free rates of sample prev and state s."""
+    inertia = model[M_INERTIA:M_INERTIA + 3]
+    w = (prev[0] - s[GBIAS], prev[1] - s[GBIAS + 1], prev[2] - s[GBIAS + 2])
+    jw = (inertia[0] * w[0], inertia[1] * w[1], inertia[2] * w[2])
+    cross = (w[1] * jw[2] - w[2] * jw[1], w[2] * jw[0] - w[0] * jw[2],
+             w[0] * jw[1] - w[1] * jw[0])
+    tau = [0.0, 0.0, 0.0]
+    for a in range(3):
+        for r in range(4):
+            tau[a] += model[M_TORQUE + 4 * a + r] * rotor[r] ** 2
+    return ((tau[0] - cross[0]) / inertia[0], (tau[1] - cross[1]) / inertia[1],
+            (tau[2] - cross[2]) / inertia[2])
+
+
+@njit(cache=True)
+def _imu_step(t: float, samples: np.ndarray, commands: np.ndarray, hist: tuple,
+              clock: np.ndarray, run_t: np.ndarray, run_u: np.ndarray, run_n: np.ndarray,
+              pose_t: np.ndarray, order_t: np.ndarray, watch: tuple, model: np.ndarray,
+              c: np.ndarray, rejected: np.ndarray, scratch: np.ndarray) -> None:
     hist_t, hist_u, hist_s, head, count, has_imu, now = hist
     for i in range(samples.shape[0]):
         u = samples[i]
@@ -474,6 +585,7 @@ def _imu_step(t: float, samples: np.ndarray, hist: tuple, clock: np.ndarray,
             has_imu[i] = True
             continue
         if TIME_EPS < dt <= c[C_FUTURE]:
+            u = _watch_imu(i, u, dt, hist, commands[i], watch, model, c, rejected)
             if _advance(i, t, u, dt, hist, c, scratch):
                 _drop_run(i, run_t, run_n, now, rejected)
             else:
@@ -549,7 +661,7 @@ def _entry(i: int, stamp: float, hist: tuple, clock: np.ndarray, order_t: np.nda
 @njit(cache=True)
 def _mocap_step(stamp: float, position: np.ndarray, quaternion: np.ndarray, valid: np.ndarray,
                 hist: tuple, clock: np.ndarray, pose_t: np.ndarray, order_t: np.ndarray,
-                held: tuple, c: np.ndarray, rejected: np.ndarray) -> None:
+                held: tuple, watch: tuple, c: np.ndarray, rejected: np.ndarray) -> None:
     hist_t, hist_u, hist_s, head, count, has_imu, now = hist
     held_t, held_z, held_q, held_n = held
     size = hist_t.shape[1]
@@ -570,7 +682,13 @@ def _mocap_step(stamp: float, position: np.ndarray, quaternion: np.ndarray, vali
         else:
             gated = _gate(s, z, q, c)
             if gated < 0:
-                _correct(s, z, q, stamp - pose_t[i], c)
+                stuck = watch[1][i, 0] >= watch[3] and watch[4]
+                dt = min(stamp - pose_t[i], c[C_TIMEOUT])
+                e = _correct(s, z, q, dt, c, stuck)
+                if stuck:  # the observer's rate and disturbance corrections
+                    for a in range(3):
+                        hist_u[i, head[i], a] += c[C_STUCK_KW] * dt * e[a]
+                        watch[5][i, a] += c[C_STUCK_KD] * dt * e[a]
                 held_n[i] = 0
             else:
                 rejected[i, gated] += 1
@@ -623,9 +741,13 @@ class StateEstimator:
     """
 
     def __init__(self, config: EstimatorConfig, n: int = 1, gravity_m_s2: float = 9.80665,
-                 t0: float = 0.0, initial: VehicleState | None = None) -> None:
+                 t0: float = 0.0, initial: VehicleState | None = None,
+                 model: np.ndarray | None = None) -> None:
+        """``model``: the :func:`rotor_model` a stuck gyro's stand-in flies on; without one
+        a stuck gyro's rate is held and moved by the poses alone."""
         self.config = config
         self._c = _constants(config, gravity_m_s2)
+        self._model = np.zeros(M_SIZE) if model is None else np.asarray(model, dtype=float)
         self.reset(n, t0, initial)
 
     def reset(self, n: int, t0: float = 0.0, initial: VehicleState | None = None) -> None:
@@ -643,7 +765,8 @@ class StateEstimator:
         self._pose_t = np.full(n, -np.inf)  # the newest pose (or the known initial state)
         self._order_t = np.full(n, -np.inf)  # the newest accepted mocap stamp
         self._rejected = np.zeros((n, len(REJECTIONS)), dtype=np.int64)
-        self._logged = np.zeros((n, 2), dtype=np.int64)  # re-anchorings and resets logged
+        # Re-anchorings, resets and stuck-gyro stand-ins logged.
+        self._logged = np.zeros((n, 3), dtype=np.int64)
         self._logged_total = 0
         self._index = np.arange(n)
         self._scratch = np.empty(SIZE)
@@ -658,21 +781,35 @@ class StateEstimator:
         poses = self.config.reset_poses
         self._held = (np.zeros((n, poses)), np.zeros((n, poses, 3)), np.zeros((n, poses, 4)),
                       np.zeros(n, dtype=np.int64))
+        # The stuck-IMU watch: the last raw sample, the gyro's and the accelerometer's
+        # bit-for-bit repeats, the rotor speeds through the motor lag, the repeats that mean
+        # stuck, whether there is a model to stand in, and the angular acceleration it misses.
+        self._watch = (np.full((n, 6), np.nan), np.zeros((n, 2), dtype=np.int64),
+                       np.zeros((n, 4)), self.config.stuck_imu_repeats,
+                       bool(self._model[M_MASS] > 0.0), np.zeros((n, 3)))
+        self._no_command = np.zeros((n, 4))
         if initial is not None:
             known = np.hstack([initial.position, initial.velocity, initial.euler,
                                initial.euler_rate]).astype(float)
             _initial_rows(known, self._c, self._hist_s, self._hist_u)
             self._pose_t[:] = t0
 
-    def imu(self, t: float, gyro: np.ndarray, accel: np.ndarray) -> None:
-        """Propagate to time t with (N, 3) body rates (rad/s) and specific force (m/s²)."""
+    def imu(self, t: float, gyro: np.ndarray, accel: np.ndarray,
+            rotor_speed: np.ndarray | None = None) -> None:
+        """Propagate to time t with (N, 3) body rates (rad/s) and specific force (m/s²);
+        ``rotor_speed``: the (N, 4) rotor speeds commanded since the last sample (rad/s), for
+        a stuck IMU's stand-in (none: motors off)."""
         samples = np.concatenate((gyro, accel), axis=1)
-        if samples.shape != (self._head.shape[0], 6):
-            raise ValueError(f'imu: gyro and accel must be ({self._head.shape[0]}, 3), got '
-                             f'{np.shape(gyro)} and {np.shape(accel)}')
-        _imu_step(float(t), samples, self._hist, self._clock, self._run_t, self._run_u,
-                  self._run_n, self._pose_t, self._order_t, self._c, self._rejected,
-                  self._scratch)
+        n = self._head.shape[0]
+        commands = self._no_command if rotor_speed is None else rotor_speed
+        if samples.shape != (n, 6) or np.shape(commands) != (n, 4):
+            raise ValueError(f'imu: gyro and accel must be ({n}, 3) and rotor_speed ({n}, 4), '
+                             f'got {np.shape(gyro)}, {np.shape(accel)} and '
+                             f'{np.shape(commands)}')
+        commands = np.ascontiguousarray(commands, dtype=float)  # one compiled layout
+        _imu_step(float(t), samples, commands, self._hist, self._clock,
+                  self._run_t, self._run_u, self._run_n, self._pose_t, self._order_t,
+                  self._watch, self._model, self._c, self._rejected, self._scratch)
         self._log_events()
 
     def mocap(self, stamp: float, position: np.ndarray, quaternion: np.ndarray,
@@ -689,20 +826,27 @@ class StateEstimator:
                              f'and ({n},), got {position.shape}, {quaternion.shape}, '
                              f'{valid.shape}')
         _mocap_step(float(stamp), position, quaternion, valid, self._hist, self._clock,
-                    self._pose_t, self._order_t, self._held, self._c, self._rejected)
+                    self._pose_t, self._order_t, self._held, self._watch, self._c,
+                    self._rejected)
         self._log_events()
 
     def _log_events(self) -> None:
-        """Log each re-anchoring of the IMU clock and each reset to the mocap pose."""
+        """Log each re-anchoring of the IMU clock, each reset to the mocap pose and each
+        stuck-gyro episode's start."""
         # A view (adjacent columns), and counts only grow: one sum tells whether any changed,
         # at a few µs of the 1 kHz step.
-        events = self._rejected[:, IMU_REANCHOR:MOCAP_RESET + 1]
+        events = self._rejected[:, IMU_REANCHOR:IMU_STUCK + 1]
         total = int(events.sum())
         if total == self._logged_total:
             return
-        for column, what in enumerate(('IMU clock re-anchored on a run of consistent samples',
-                                       'state reset to a run of agreeing, gated poses')):
-            rows = np.flatnonzero(events[:, column] != self._logged[:, column])
+        changed = events != self._logged
+        # A stuck sensor's first stand-in.
+        changed[:, 2] &= (self._watch[1] == self.config.stuck_imu_repeats).any(axis=1)
+        for column, what in enumerate((
+                'IMU clock re-anchored on a run of consistent samples',
+                'state reset to a run of agreeing, gated poses',
+                'IMU stuck (its sample repeats bit for bit): the rotor model stands in')):
+            rows = np.flatnonzero(changed[:, column])
             if len(rows):
                 log.warning('estimator: %s at t = %.6f s (vehicles %s; %d so far)', what,
                             float(self._now[rows[0]]), rows[:8].tolist(),

@@ -15,7 +15,7 @@ import numpy as np
 from quad_core.airframe import Airframe, load_airframe
 from quad_core.types import REFERENCE, Controller, VehicleState
 from quad_smc.controllers import build_controller, load_controller
-from quad_smc.estimator import StateEstimator
+from quad_smc.estimator import StateEstimator, rotor_model
 from quad_smc.flight import (
     FlightConfig,
     FlightManager,
@@ -100,8 +100,13 @@ class Onboard:
         #: Whether the controller's step runs in the flight manager's kernel.
         self._fused = hasattr(self.controller, 'fused')
         self.commands = list(plan.commands)
-        self.estimator = (StateEstimator(scenario.estimator, n, self.law.nominal.gravity_m_s2)
-                          if use_estimator else None)
+        model = rotor_model(nominal.inertia_kg_m2, nominal.mass_kg,
+                            nominal.propulsion.time_constant_s,
+                            nominal.mixer, nominal.propulsion.thrust_coefficient)
+        self.estimator = (StateEstimator(scenario.estimator, n, nominal.gravity_m_s2,
+                                         model=model) if use_estimator else None)
+        #: The rotor speeds commanded by the last step (motors off before the first).
+        self._rotor_speed = np.zeros((n, 4))
         nan = np.full((n, 3), np.nan)
         self.truth = VehicleState(nan, nan, nan, nan)
         self.truth_t = -np.inf
@@ -142,7 +147,7 @@ class Onboard:
     def on_imu(self, t: float, gyro: np.ndarray, accel: np.ndarray) -> None:
         """An IMU sample at t: (N, 3) body rates and specific forces (one vehicle: (3,))."""
         if self.estimator is not None:
-            self.estimator.imu(t, _rows(gyro), _rows(accel))
+            self.estimator.imu(t, _rows(gyro), _rows(accel), self._rotor_speed)
 
     def on_truth(self, t: float, state: VehicleState) -> None:
         """Ground truth, for simulation without the estimator."""
@@ -194,4 +199,5 @@ class Onboard:
                                       specific_force=force)
             cmd = self.controller.update(t, state, self._ref, active)
             self.flight.commanded(cmd['thrust'])
+        self._rotor_speed[:] = cmd['rotor_speed']
         return Step(t, state, self._ref, cmd, active, self._states)

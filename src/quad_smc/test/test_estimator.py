@@ -29,7 +29,7 @@ from quad_sim.sensors import (
     true_imu,
     true_pose,
 )
-from quad_smc.estimator import REJECTIONS, EstimatorConfig, StateEstimator
+from quad_smc.estimator import REJECTIONS, EstimatorConfig, StateEstimator, rotor_model
 
 PELICAN = load_airframe('pelican')  # config.config_root() finds config/
 RATE_HZ = 500.0
@@ -95,20 +95,31 @@ DEFAULT = EstimatorConfig()
 INPUTS = tuple(r for r in REJECTIONS if r not in ('imu_reanchored', 'mocap_reset'))
 
 
+def pelican_rotors(time_constant_s: float | None = None) -> np.ndarray:
+    prop = PELICAN.propulsion
+    lag = prop.time_constant_s if time_constant_s is None else time_constant_s
+    return rotor_model(PELICAN.inertia_kg_m2, PELICAN.mass_kg, lag, PELICAN.mixer,
+                       prop.thrust_coefficient)
+
+
 def fly(sensing: Sensing = REALISTIC, config: EstimatorConfig = DEFAULT,
-        duration: float = 5.0, model: str = 'rigid_body', n: int = 1) -> Flight:
+        duration: float = 5.0, model: str = 'rigid_body', n: int = 1,
+        rotors: bool = False) -> Flight:
+    """The maneuver flown with the sensing; ``rotors``: the estimator has the rotor model
+    and is told the rotor speeds."""
     plant = make_plant(n, model)
     x = plant.initial_state(np.array([0.0, 0.0, 1.0]), hovering=True)
     pilot = Maneuver(plant)
     suite = SensorSuite(sensing, plant, RATE_HZ)
-    est = StateEstimator(config, n, PELICAN.gravity_m_s2, 0.0, plant.observe(x))
+    est = StateEstimator(config, n, PELICAN.gravity_m_s2, 0.0, plant.observe(x),
+                         pelican_rotors() if rotors else None)
     times = np.arange(round(duration * RATE_HZ)) / RATE_HZ
     truth, estimate = np.empty((len(times), n, 12)), np.empty((len(times), n, 12))
     stale, age, delivered = np.empty((len(times), n), bool), np.empty((len(times), n)), []
     for k, t in enumerate(times):
         readings = suite.step(t, x)
         for s in readings.imu:
-            est.imu(s.t, s.gyro, s.accel)
+            est.imu(s.t, s.gyro, s.accel, x[:, ROTOR:ROTOR + 4] if rotors else None)
         for m in readings.mocap:
             est.mocap(m.stamp, m.position, m.quaternion, m.valid)
             delivered.append((t, m.stamp))
@@ -383,6 +394,76 @@ def test_batch_rows_match_single_vehicle_runs():
         assert {k: v[i] for k, v in batch.rejected.items()} == \
             {k: v[0] for k, v in est.rejected.items()}
     assert list(batch.rejected['imu_invalid']) == [0, 1, 0]
+
+
+# --- a stuck IMU ---------------------------------------------------------------------------------
+
+def test_a_genuine_noisy_imu_is_never_taken_for_stuck(realistic):
+    """With the rotor model, a working IMU's noise never repeats: no sample is stood in for,
+    and the estimate is the model-less one, bit for bit."""
+    with_model = fly(rotors=True)
+    assert with_model.estimator.rejected['imu_stuck'].tolist() == [0]
+    np.testing.assert_array_equal(with_model.estimate, realistic.estimate)
+
+
+#: Rotor speeds (rad/s) about hover with rotor 4 (at +y) faster and rotor 3 (at −y) slower by
+#: the same square: a roll torque of 2 l k_f δ only.
+HOVER_W2 = PELICAN.mass_kg * PELICAN.gravity_m_s2 / 4 / PELICAN.propulsion.thrust_coefficient
+ROLL_W2 = 3000.0
+ROLLING = np.sqrt([[HOVER_W2, HOVER_W2, HOVER_W2 - ROLL_W2, HOVER_W2 + ROLL_W2]])
+ROLL_ACCEL = 2 * PELICAN.arm_m * PELICAN.propulsion.thrust_coefficient * ROLL_W2 / \
+    PELICAN.inertia_kg_m2[0]
+
+
+def _level(model: np.ndarray | None) -> StateEstimator:
+    zero = np.zeros((1, 3))
+    return StateEstimator(DEFAULT, 1, PELICAN.gravity_m_s2, 0.0,
+                          VehicleState(np.array([[0.0, 0.0, 1.0]]), zero, zero, zero), model)
+
+
+def _roll_rate(est: StateEstimator) -> float:
+    return float(est.state().euler_rate[0, 0])
+
+
+def _feed_imu(est: StateEstimator, t0: float, n: int, gyro) -> float:
+    """n samples at 1 kHz after t0, gyro(t) about x, the hover's specific force with a
+    little noise (so the accelerometer works); the last t."""
+    t = t0
+    for k in range(1, n + 1):
+        t = t0 + k * STEP_S
+        accel = [[0.0, 0.0, PELICAN.gravity_m_s2 + 1e-6 * (k % 2)]]
+        est.imu(t, np.array([[gyro(t), 0.0, 0.0]]), np.array(accel), ROLLING)
+    return t
+
+
+def test_a_stuck_gyro_is_stood_in_for_by_the_rotor_model_and_counted():
+    """A gyro repeating 0 bit for bit while the rotors roll the vehicle: from its second repeat
+    on, the rate is the model's, I ω̇ = τ, each sample counted; without a model it is the
+    stuck 0. A genuine sample is taken again at once."""
+    stuck, plain = _level(pelican_rotors(0.0)), _level(None)
+    for est in (stuck, plain):
+        t = _feed_imu(est, 0.0, 200, lambda t: 0.0)
+    assert stuck.rejected['imu_stuck'].tolist() == [198]
+    assert plain.rejected['imu_stuck'].tolist() == [0] and _roll_rate(plain) == 0.0
+    # the first two samples (not yet stuck) taught the model a little of the missing roll
+    assert _roll_rate(stuck) == pytest.approx(ROLL_ACCEL * 198 * STEP_S, rel=0.01)
+    _feed_imu(stuck, t, 1, lambda t: 0.123)
+    assert _roll_rate(stuck) == pytest.approx(0.123, abs=1e-9)
+    assert stuck.rejected['imu_stuck'].tolist() == [198]
+
+
+def test_what_the_model_misses_is_learnt_while_the_gyro_works():
+    """The vehicle rolls faster than the model says (a weaker rotor 3, say): the working gyro
+    teaches the difference, and once it sticks the rate goes on rising at the true rate."""
+    true_accel = ROLL_ACCEL + 0.5
+    est = _level(pelican_rotors(0.0))
+    t = _feed_imu(est, 0.0, 2500, lambda t: true_accel * t)  # 5 learning time constants
+    frozen = true_accel * t
+    start = _roll_rate(est)
+    _feed_imu(est, t, 300, lambda _: frozen)
+    slope = (_roll_rate(est) - start) / (298 * STEP_S)  # stood in for from the 2nd repeat on
+    assert slope == pytest.approx(true_accel, rel=0.02)
+    assert abs(ROLL_ACCEL - true_accel) / true_accel > 0.3  # the model alone is far off
 
 
 def test_wrong_shapes_are_refused():
