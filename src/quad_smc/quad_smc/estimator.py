@@ -41,11 +41,14 @@ Trust (every rejection is counted in :attr:`StateEstimator.rejected`, by reason)
   axes at once: the ADIS16448's 7.6 mrad/s against its 0.3 mrad/s step). Given the rotor model
   (:func:`rotor_model`), its samples are then replaced, counted as ``imu_stuck``: the rates by
   I ω̇ = τ − ω × I ω with τ from the commanded rotor speeds through the motor lag and eq. (2),
-  the specific force by the rotors' thrust over the mass. While the gyro works, the angular
-  acceleration the model misses (a weak motor, an inertia error) is learnt from the gyro's
-  change over ``disturbance_learn_s``; once stuck, each pose corrects the attitude, the rate
-  and that disturbance with the attitude innovation, a third-order observer (no gyro-bias
-  learning meanwhile). Without a model the stuck sample is taken as it is.
+  the specific force by the rotors' thrust over the mass (only while they lift at least half
+  the weight: below, the ground may be carrying it and the held sample is the better guess).
+  While the sensors work, what the model misses is learnt over ``disturbance_learn_s``: the
+  angular acceleration (a weak motor, an inertia error) from the gyro's change, the specific
+  force (a thrust error, the accelerometer's bias) from the accelerometer. Once the gyro is
+  stuck, each pose corrects the attitude, the rate and that angular acceleration with the
+  attitude innovation, a third-order observer (no gyro-bias learning meanwhile). Without a model
+  the stuck sample is taken as it is.
 """
 
 from __future__ import annotations
@@ -99,6 +102,9 @@ STANDARD_GRAVITY = 9.80665
 #: at most 19 mrad), so a larger error is a transient (say, after bad IMU samples) that must not
 #: be integrated into the bias.
 BIAS_LEARN_RAD = 0.02
+#: A stuck accelerometer is stood in for (and the thrust model's miss learnt) only while the
+#: rotors lift at least this share of the weight.
+SUPPORTED_THRUST = 0.5
 
 log = logging.getLogger(__name__)
 
@@ -527,17 +533,26 @@ def _watch_imu(i: int, u: np.ndarray, dt: float, hist: tuple, command: np.ndarra
         return u
     prev, s = hist[1][i, hist[3][i]], hist[2][i, hist[3][i]]
     alpha = _model_acceleration(prev, s, rotor[i], model)
-    disturbance = watch[5][i]
+    disturbance, force_miss = watch[5][i], watch[6][i]
+    k = min(1.0, dt / c[C_LEARN])
     if not gyro:  # learn what the model misses: the gyro's change less the model's
-        k = min(1.0, dt / c[C_LEARN])
         for a in range(3):
             disturbance[a] += k * ((u[a] - prev[a]) / dt - alpha[a] - disturbance[a])
+    # Only a thrust that could carry the vehicle says what it feels: below, the ground may
+    # carry it, and the held sample is the better guess.
+    flying = lift >= SUPPORTED_THRUST * model[M_MASS] * c[C_G]
+    accel = accel and flying
+    if flying and not accel:  # the sensor's reading less the thrust's, bias included
+        for a in range(3):
+            force_miss[a] += k * (u[3 + a] - (lift / model[M_MASS] if a == 2 else 0.0)
+                                  - force_miss[a])
     if not (gyro or accel):
         return u
     rejected[i, IMU_STUCK] += 1
     out = u.copy()
-    if accel:  # thrust along body z, plus the bias the filter removes again
-        out[3], out[4], out[5] = s[ABIAS], s[ABIAS + 1], lift / model[M_MASS] + s[ABIAS + 2]
+    if accel:  # thrust along body z, and what the model was seen to miss
+        out[3], out[4] = force_miss[0], force_miss[1]
+        out[5] = lift / model[M_MASS] + force_miss[2]
     if gyro:
         for a in range(3):
             out[a] = prev[a] + dt * (alpha[a] + disturbance[a])
@@ -783,10 +798,11 @@ class StateEstimator:
                       np.zeros(n, dtype=np.int64))
         # The stuck-IMU watch: the last raw sample, the gyro's and the accelerometer's
         # bit-for-bit repeats, the rotor speeds through the motor lag, the repeats that mean
-        # stuck, whether there is a model to stand in, and the angular acceleration it misses.
+        # stuck, whether there is a model to stand in, and the angular acceleration and the
+        # specific force it misses.
         self._watch = (np.full((n, 6), np.nan), np.zeros((n, 2), dtype=np.int64),
                        np.zeros((n, 4)), self.config.stuck_imu_repeats,
-                       bool(self._model[M_MASS] > 0.0), np.zeros((n, 3)))
+                       bool(self._model[M_MASS] > 0.0), np.zeros((n, 3)), np.zeros((n, 3)))
         self._no_command = np.zeros((n, 4))
         if initial is not None:
             known = np.hstack([initial.position, initial.velocity, initial.euler,

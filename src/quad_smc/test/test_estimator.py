@@ -466,6 +466,22 @@ def test_what_the_model_misses_is_learnt_while_the_gyro_works():
     assert abs(ROLL_ACCEL - true_accel) / true_accel > 0.3  # the model alone is far off
 
 
+def test_a_stuck_accelerometer_is_stood_in_for_only_under_a_thrust_that_could_fly():
+    """The accelerometer reads g + 0.3 m/s² for 2.5 s, then sticks at g + 5. On the ground,
+    motors off, the rotors' zero lift says nothing: the held sample is kept. At hover thrust
+    the thrust over the mass, plus the 0.3 the model was seen to miss, stands in."""
+    g = PELICAN.gravity_m_s2
+    for rotors, stood_in, force in ((np.zeros((1, 4)), 0, g + 5), (ROLLING, 98, g + 0.3)):
+        est = _level(pelican_rotors(0.0))
+        for k in range(1, 2601):  # 5 learning time constants, then stuck for 0.1 s
+            accel = g + 0.3 + 1e-3 * (k % 2) if k <= 2500 else g + 5
+            est.imu(k * STEP_S, np.array([[1e-4 * (k % 3), 0.0, 0.0]]),
+                    np.array([[0.0, 0.0, accel]]), rotors)
+        assert est.rejected['imu_stuck'].tolist() == [stood_in]
+        # (the first repeat, not yet known stuck, is learnt from: 0.01 m/s² of the 4.7)
+        assert est.specific_force_z[0] + est.accel_bias[0, 2] == pytest.approx(force, abs=0.03)
+
+
 def test_wrong_shapes_are_refused():
     """A sample for the wrong number of vehicles is a programming error, not a rejection."""
     est = StateEstimator(DEFAULT, 2)
