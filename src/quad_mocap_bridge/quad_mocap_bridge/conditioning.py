@@ -13,7 +13,8 @@ norm is off 1 by more than :data:`QUATERNION_TOLERANCE` (closer ones are renorma
 coordinate beyond ``max_position_m``; a stamp more than ``max_future_s`` after the receive
 time (with ``arrived``: more than ``max_future_s`` further ahead of the last accepted stamp than
 the wall-clock time between their arrivals); a stamp not after the last accepted one; a jump
-from the last accepted pose faster than ``max_speed_m_s``.
+from the last accepted pose faster than ``max_speed_m_s`` (over at least ``min_interval_s``, so
+that stamps bunched by a stalled sender or network do not make real poses outliers).
 
 A track never locks out. The first plausible pose starts it at once (the simulator's lockstep
 waits on it). A pose refused only for its order or its speed is kept as a candidate: when
@@ -61,6 +62,11 @@ class ConditionerConfig:
     #: Poses in a row, refused for order or speed but agreeing with each other, that move the
     #: track to them (and, for the UDP stream, frames that re-anchor its numbering).
     reacquire_poses: int = spec(3, low=2, high=100)
+    #: The speed gate takes poses stamped closer than this as this far apart: receive stamps
+    #: bunch up when the sender or the network stalls (without it, a 200 Hz, 4 m/s stream
+    #: beside two busy loops lost 3 of 800 real frames as outliers), and a real pose must not
+    #: become an outlier for it. A jump beyond max_speed_m_s × this is still one.
+    min_interval_s: float = spec(0.005, low=0.0, high=1.0, unit='s')
 
 
 @dataclass
@@ -197,7 +203,9 @@ class PoseConditioner:
     def _follows(self, before: tuple, stamp: float, p: tuple) -> bool:
         """Whether a pose at ``stamp``, ``p`` may follow ``before`` (stamp, position)."""
         dt = stamp - before[0]
-        return dt > 0.0 and math.dist(p, before[1]) <= self.config.max_speed_m_s * dt
+        cfg = self.config
+        return dt > 0.0 and math.dist(p, before[1]) <= cfg.max_speed_m_s * max(
+            dt, cfg.min_interval_s)
 
     def _agrees(self, stamp: float, p: tuple) -> bool:
         """Add a pose refused for order or speed to the run of those that agree; whether the

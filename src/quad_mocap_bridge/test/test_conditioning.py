@@ -106,6 +106,19 @@ def test_outlier_rejected_but_a_real_fast_move_passes():
     assert counts(c) == {'received': 7, 'published': 6, 'outliers': 1}
 
 
+@pytest.mark.parametrize('min_interval_s, passed', [(0.005, 5), (0.0, 3)])
+def test_bunched_stamps_of_a_real_flight_pass_the_gate_and_a_jump_among_them_does_not(
+        min_interval_s, passed):
+    """A 200 Hz, 4 m/s stream (2 cm a frame) whose sender stalled: frames 3 and 4 arrive
+    0.1 ms after frame 2. Over the 5 ms minimum interval they pass (with none, they are
+    outliers); a 0.5 m jump 0.1 ms later is one either way."""
+    c = PoseConditioner(ConditionerConfig(max_speed_m_s=20.0, min_interval_s=min_interval_s))
+    stamps = (0.0, 0.005, 0.010, 0.0101, 0.0102)
+    results = [feed(c, t, 0.02 * k) is not None for k, t in enumerate(stamps)]
+    assert sum(results) == passed
+    assert feed(c, 0.0103, 0.6) is None and c.last_rejection == 'outliers'
+
+
 def test_a_real_jump_is_reacquired_after_a_few_consistent_poses():
     """A body really moved 1 m (e.g. re-identified): the track moves to it by its 3rd pose,
     without waiting the 50 ms the speed gate would need (1 m / 20 m/s)."""
@@ -191,7 +204,7 @@ def test_config_ranges(key, value):
 
 
 def test_config_defaults():
-    assert ConditionerConfig() == ConditionerConfig(20.0, 0.1, 0.0, 0.05, 1000.0, 3)
+    assert ConditionerConfig() == ConditionerConfig(20.0, 0.1, 0.0, 0.05, 1000.0, 3, 0.005)
 
 
 @pytest.mark.parametrize('key, value', [('max_future_s', -0.1), ('max_position_m', 0.0),
