@@ -164,8 +164,9 @@ class EstimatorConfig:
     stuck_attitude_gain_per_s: float = spec(30.0, low=0.0, high=1e6, unit='1/s')
     stuck_rate_gain_per_s2: float = spec(300.0, low=0.0, high=1e9, unit='1/s²')
     stuck_disturbance_gain_per_s3: float = spec(1000.0, low=0.0, high=1e12, unit='1/s³')
-    #: While the gyro works: the time constant over which the angular acceleration the rotor
-    #: model misses (a weak motor, an inertia error) is learnt, for a stuck gyro to start from.
+    #: While the sensors work: the time constant over which what the rotor model misses (the
+    #: angular acceleration of a weak motor, a thrust error) is learnt, for a stand-in to
+    #: start from.
     disturbance_learn_s: float = spec(0.5, low=0.0, low_open=True, high=1e3, unit='s')
 
     def __post_init__(self) -> None:
@@ -521,6 +522,8 @@ def _watch_imu(i: int, u: np.ndarray, dt: float, hist: tuple, command: np.ndarra
     """The sample u dt after the newest, or, with a stuck gyro or accelerometer, u with the
     rotor model's rates or specific force in its place (see the module docstring).
     ``command``: the rotor speeds commanded over the step, rad/s."""
+    if not watch[4]:  # no model: a stuck value is taken as it is
+        return u
     rotor = watch[2]
     keep = math.exp(-dt / model[M_LAG]) if model[M_LAG] > 0.0 else 0.0
     lift = 0.0
@@ -529,8 +532,6 @@ def _watch_imu(i: int, u: np.ndarray, dt: float, hist: tuple, command: np.ndarra
         rotor[i, r] = w + keep * (rotor[i, r] - w)
         lift += model[M_KF] * rotor[i, r] ** 2
     gyro, accel = _repeats(i, u, 0, watch), _repeats(i, u, 1, watch)
-    if model[M_MASS] <= 0.0:  # no model: a stuck value is taken as it is
-        return u
     prev, s = hist[1][i, hist[3][i]], hist[2][i, hist[3][i]]
     alpha = _model_acceleration(prev, s, rotor[i], model)
     disturbance, force_miss = watch[5][i], watch[6][i]
@@ -758,8 +759,8 @@ class StateEstimator:
     def __init__(self, config: EstimatorConfig, n: int = 1, gravity_m_s2: float = 9.80665,
                  t0: float = 0.0, initial: VehicleState | None = None,
                  model: np.ndarray | None = None) -> None:
-        """``model``: the :func:`rotor_model` a stuck gyro's stand-in flies on; without one
-        a stuck gyro's rate is held and moved by the poses alone."""
+        """``model``: the :func:`rotor_model` a stuck IMU's stand-in flies on; without one a
+        stuck sample is taken as it is."""
         self.config = config
         self._c = _constants(config, gravity_m_s2)
         self._model = np.zeros(M_SIZE) if model is None else np.asarray(model, dtype=float)
@@ -780,7 +781,7 @@ class StateEstimator:
         self._pose_t = np.full(n, -np.inf)  # the newest pose (or the known initial state)
         self._order_t = np.full(n, -np.inf)  # the newest accepted mocap stamp
         self._rejected = np.zeros((n, len(REJECTIONS)), dtype=np.int64)
-        # Re-anchorings, resets and stuck-gyro stand-ins logged.
+        # Re-anchorings, resets and stuck-IMU stand-ins logged.
         self._logged = np.zeros((n, 3), dtype=np.int64)
         self._logged_total = 0
         self._index = np.arange(n)
@@ -848,7 +849,7 @@ class StateEstimator:
 
     def _log_events(self) -> None:
         """Log each re-anchoring of the IMU clock, each reset to the mocap pose and each
-        stuck-gyro episode's start."""
+        stuck-IMU episode's start."""
         # A view (adjacent columns), and counts only grow: one sum tells whether any changed,
         # at a few µs of the 1 kHz step.
         events = self._rejected[:, IMU_REANCHOR:IMU_STUCK + 1]
