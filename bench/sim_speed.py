@@ -1,16 +1,16 @@
 """Closed-loop simulation speed: one vehicle in real time, and a Monte Carlo batch.
 
-Measures, in one process:
-
 Both fly the onboard stack the vehicle flies (``quad_smc.onboard.Onboard``: the flight manager
-with its failsafes and the SMC, one compiled call per control step).
+with its failsafes and the SMC), its plain steps in compiled calls of many steps
+(``quad_tools.compiled_loop``). Measures, in one process:
 
 a. One vehicle, ``rigid_body`` plant (RK4) and the SMC, both at 1 kHz, on the paper's helix:
-   the real-time factor (simulated s / wall s, target >= 20x) and the wall time per step,
+   the real-time factor (simulated s / wall s, target >= 100x) and the wall time per step,
    against two baselines timed in the same run: a Python loop calling a trivial numba function
-   once per step (the floor of any per-step Python loop) and the plant alone (no controller).
+   once per step (the floor of any loop that steps from Python) and the plant alone (no
+   controller, all steps in one compiled call).
 b. A batch of N = 10,000 vehicles drawn from the scenario's uncertainty ranges, SMC at 500 Hz,
-   plant at 1 ms: vehicle-steps per second (plant RK4 steps and control steps; target >= 1e6
+   plant at 1 ms: vehicle-steps per second (plant RK4 steps and control steps; target >= 4e6
    plant steps/s), against the same scenario flown with N = 1, and numba's threading layer.
 
 Every kernel is compiled (warmed up) before anything is timed; each timing is the best of
@@ -48,8 +48,8 @@ from quad_tools.runner import Setup, prepare, simulate
 from quad_tools.scenario import Scenario, load_scenario
 
 SCENARIO = 'paper_helix_robust'
-REAL_TIME_TARGET = 20.0
-BATCH_TARGET = 1e6
+REAL_TIME_TARGET = 100.0
+BATCH_TARGET = 4e6
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -136,7 +136,7 @@ def trivial_loop(steps: int) -> None:
 
 
 def plant_alone(setup: Setup, airframes: list[Airframe]) -> Callable[[], None]:
-    """The plant's own loop at the scenario's rates, motors held at the hover voltage."""
+    """The plant alone at the scenario's step, motors held at the hover voltage, in one call."""
     sc = setup.scenario
     plant = Plant(sc.plant, params.pack(airframes), schedule(()), sc.plant_step_s,
                   sc.ground_contact)
@@ -144,12 +144,11 @@ def plant_alone(setup: Setup, airframes: list[Airframe]) -> Callable[[], None]:
     hover = np.sqrt(p[:, params.MASS] * p[:, params.GRAVITY] / 4 / p[:, params.KF])
     hover /= p[:, params.KV]
     voltage = np.repeat(hover[:, None], 4, axis=1)
-    steps, period = round(sc.duration_s * sc.control_rate_hz), 1.0 / sc.control_rate_hz
+    steps = round(sc.duration_s * sc.control_rate_hz) * sc.substeps
 
     def run() -> None:
-        x = plant.initial_state(np.array([0.0, 0.0, 1.0]), hovering=True)
-        for k in range(steps):
-            plant.advance(x, voltage, k * period, sc.substeps)
+        plant.advance(plant.initial_state(np.array([0.0, 0.0, 1.0]), hovering=True), voltage,
+                      0.0, steps)
     return run
 
 
@@ -220,7 +219,7 @@ def batch(args: argparse.Namespace, base: Scenario) -> None:
           f'{numba.get_num_threads()} (NUMBA_NUM_THREADS {numba.config.NUMBA_NUM_THREADS})')
     single = best_of(args.repeats, lambda: simulate(setup, one))
     print(f'   before the batch: {host_load()}')
-    wall, cores, metrics = timed_flights(setup, fleet, 1, f'N = {len(fleet)}')
+    wall, cores, metrics = timed_flights(setup, fleet, args.repeats, f'N = {len(fleet)}')
     print(f'   after the batch: {host_load()}; the batch used {cores:.2f} CPU s per wall s '
           f'({numba.get_num_threads()} threads)')
     single = min(single, best_of(args.repeats, lambda: simulate(setup, one)))

@@ -10,19 +10,22 @@ import numpy as np
 from numba import njit
 
 
-def serial_and_parallel(func: Callable) -> tuple[Callable, Callable]:
+def serial_and_parallel(func: Callable, name: str | None = None,
+                        **bound: Callable) -> tuple[Callable, Callable]:
     """A serial and a parallel (prange on all cores) build of one batch kernel.
 
     numba's on-disk cache keys a function by its qualified name, not by its ``parallel`` flag,
     so each build compiles a clone with a name of its own; otherwise whichever build is cached
-    first is loaded for both.
+    first is loaded for both. ``bound`` sets globals the kernel calls (one law's step): each
+    binding needs a ``name`` of its own, for the same reason.
     """
     builds = []
+    scope = {**func.__globals__, **bound} if bound else func.__globals__
     for parallel in (False, True):
-        suffix = '_parallel' if parallel else '_serial'
-        clone = types.FunctionType(func.__code__, func.__globals__, func.__name__ + suffix,
-                                   func.__defaults__, func.__closure__)
-        clone.__qualname__ = func.__qualname__ + suffix
+        label = (name or func.__name__) + ('_parallel' if parallel else '_serial')
+        clone = types.FunctionType(func.__code__, scope, label, func.__defaults__,
+                                   func.__closure__)
+        clone.__qualname__ = func.__qualname__.replace(func.__name__, label)
         clone.__module__ = func.__module__
         builds.append(njit(cache=True, parallel=parallel)(clone))
     return builds[0], builds[1]

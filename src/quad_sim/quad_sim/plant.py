@@ -153,10 +153,11 @@ def ground_contact(x: np.ndarray, model: int, impulse: np.ndarray, landing: bool
 
 
 @njit(cache=True)
-def _advance_one(x: np.ndarray, voltage: np.ndarray, p: np.ndarray, sched: np.ndarray,
-                 t: float, dt: float, steps: int, model: int, ground: bool,
-                 impulse: np.ndarray) -> None:
-    scratch = np.empty((5, STATE_SIZE))
+def advance_vehicle(x: np.ndarray, voltage: np.ndarray, p: np.ndarray, sched: np.ndarray,
+                    t: float, dt: float, steps: int, model: int, ground: bool,
+                    impulse: np.ndarray, scratch: np.ndarray) -> None:
+    """``steps`` RK4 steps of one vehicle from time t, in place, holding its voltages, with
+    ground contact; ``scratch`` is :func:`rk4_step`'s."""
     for k in range(steps):
         landing = x[POS + 2] > 0.0
         rk4_step(x, voltage, p, sched, t + k * dt, dt, model, scratch)
@@ -168,7 +169,8 @@ def _advance(x: np.ndarray, voltage: np.ndarray, p: np.ndarray, forces: np.ndarr
              dt: float, steps: int, model: int, ground: bool, impulse: np.ndarray) -> None:
     # Not named `sched`: numba's parallel lowering reserves that name.
     for i in prange(x.shape[0]):
-        _advance_one(x[i], voltage[i], p[i], forces, t, dt, steps, model, ground, impulse[i])
+        advance_vehicle(x[i], voltage[i], p[i], forces, t, dt, steps, model, ground,
+                        impulse[i], np.empty((5, STATE_SIZE)))
 
 
 _advance_serial, _advance_parallel = serial_and_parallel(_advance)
@@ -176,20 +178,26 @@ _advance_serial, _advance_parallel = serial_and_parallel(_advance)
 PARALLEL_FROM = 64
 
 
+@njit(cache=True)
+def observe_vehicle(x: np.ndarray, model: int, pos: np.ndarray, vel: np.ndarray,
+                    euler: np.ndarray, rates: np.ndarray) -> None:
+    """One vehicle's true state as a controller sees it, into four 3-vectors."""
+    pos[:] = x[POS:POS + 3]
+    vel[:] = x[VEL:VEL + 3]
+    if model == PAPER:
+        euler[:] = x[ATT:ATT + 3]
+        rates[:] = x[RATE:RATE + 3]
+        return
+    roll, pitch, yaw = euler_from_quat(x[ATT], x[ATT + 1], x[ATT + 2], x[ATT + 3])
+    euler[0], euler[1], euler[2] = roll, pitch, yaw
+    rates[0], rates[1], rates[2] = euler_rates_from_body(roll, pitch, x[RATE], x[RATE + 1],
+                                                         x[RATE + 2])
+
+
 def _observe(x: np.ndarray, model: int, pos: np.ndarray, vel: np.ndarray, euler: np.ndarray,
              rates: np.ndarray) -> None:
     for i in prange(x.shape[0]):
-        pos[i] = x[i, POS:POS + 3]
-        vel[i] = x[i, VEL:VEL + 3]
-        if model == PAPER:
-            euler[i] = x[i, ATT:ATT + 3]
-            rates[i] = x[i, RATE:RATE + 3]
-            continue
-        roll, pitch, yaw = euler_from_quat(x[i, ATT], x[i, ATT + 1], x[i, ATT + 2],
-                                           x[i, ATT + 3])
-        euler[i, 0], euler[i, 1], euler[i, 2] = roll, pitch, yaw
-        rates[i, 0], rates[i, 1], rates[i, 2] = euler_rates_from_body(
-            roll, pitch, x[i, RATE], x[i, RATE + 1], x[i, RATE + 2])
+        observe_vehicle(x[i], model, pos[i], vel[i], euler[i], rates[i])
 
 
 _observe_serial, _observe_parallel = serial_and_parallel(_observe)

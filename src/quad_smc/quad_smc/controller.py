@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -79,6 +80,9 @@ class KernelController:
     #: (serial, parallel) builds of the law alone and of the flight manager's step with it.
     CONTROL: tuple
     FLY: tuple
+    #: One vehicle's flight-manager step and then the law (``fly_vehicle``), for a compiled
+    #: loop over many steps (quad_tools.compiled_loop).
+    VEHICLE: Callable
 
     def __init__(self, name: str, params: np.ndarray, rotors: np.ndarray) -> None:
         self.name = name
@@ -121,6 +125,7 @@ class SlidingModeController(KernelController):
     MEMORY = smc.MEMORY
     CONTROL = (smc.control_serial, smc.control_parallel)
     FLY = (smc.fly_serial, smc.fly_parallel)
+    VEHICLE = smc.fly_vehicle
 
     def __init__(self, name: str, params: np.ndarray, rotors: np.ndarray, check: dict) -> None:
         super().__init__(name, params, rotors)

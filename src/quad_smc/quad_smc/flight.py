@@ -451,6 +451,24 @@ class Mission:
                      self._out, k)
         return self._out, self._rows
 
+    def grid(self, k0: int, k1: int, epochs: list[float]) -> tuple[np.ndarray, np.ndarray] | None:
+        """The records :meth:`rows` gives at the grid times k·period, k0 ≤ k < k1, in one
+        table: (table, (k1 − k0, len(epochs)) rows); None if an epoch is off the grid, where
+        :meth:`rows` would interpolate."""
+        steps = np.arange(k0, k1) * self._period
+        count = len(epochs)
+        table = np.empty((k1 - k0, count), REFERENCE)
+        for e, epoch in enumerate(epochs):
+            since = (steps - epoch) / self._period
+            grid = np.round(since).astype(np.int64)
+            if (np.abs(since - grid) * self._period > self.ON_GRID_S).any() or grid.min() < 0:
+                return None
+            blocks, rows = np.divmod(grid, self.BLOCK)
+            for block in np.unique(blocks):
+                on = blocks == block
+                table[on, e] = self._block(int(block))[rows[on]]
+        return table.reshape(-1), np.arange((k1 - k0) * count).reshape(k1 - k0, count)
+
     def _block(self, block: int) -> np.ndarray:
         """The records of grid points block·BLOCK … (block + 1)·BLOCK (one past, so that
         every row of the block has its successor)."""
@@ -509,6 +527,11 @@ class FlightManager:
     def config(self, cfg: FlightConfig) -> None:
         self._config, self._params = cfg, pack_params(cfg, self.hover_thrust_n,
                                                       self.gravity_m_s2)
+
+    @property
+    def params(self) -> np.ndarray:
+        """The settings packed for the kernels, (1,) record."""
+        return self._params
 
     @property
     def states(self) -> np.ndarray:
@@ -576,7 +599,10 @@ class FlightManager:
 
     def _record(self, t: float) -> None:
         for i, j in zip(*np.nonzero(self._log[:, :, 0])):
-            reason, before = self._log[i, j]
-            name, after = REASONS[reason]
-            self.events.append(Transition(t, int(i), STATES[before].value, STATES[after].value,
-                                          name))
+            self.record(t, int(i), *self._log[i, j])
+
+    def record(self, t: float, vehicle: int, reason: int, before: int) -> None:
+        """A change of state a kernel logged, (reason, state before), at t."""
+        name, after = REASONS[reason]
+        self.events.append(Transition(t, vehicle, STATES[before].value, STATES[after].value,
+                                      name))

@@ -8,6 +8,7 @@ the same. :func:`build_law` is the one factory of what a scenario's controller s
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -137,6 +138,17 @@ class Onboard:
         if self.estimator is not None:
             self.estimator.reset(self.n, t, state)
 
+    def next_due(self, k: int, end: int, period_s: float) -> int:
+        """The first control step in [k, end) at which a scripted command is due (step j is at
+        j·``period_s``), else ``end``."""
+        if not self.commands:
+            return end
+        t_s = self.commands[0].t_s
+        due = max(k, math.ceil((t_s - DUE_EPS_S) / period_s) - 1)
+        while due < end and t_s > due * period_s + DUE_EPS_S:
+            due += 1
+        return min(due, end)
+
     def on_pose(self, stamp: float, position: np.ndarray, quaternion: np.ndarray,
                 valid: np.ndarray | None = None) -> None:
         """Mocap poses captured at ``stamp``: (N, 3) positions, (N, 4) quaternions (one
@@ -181,6 +193,16 @@ class Onboard:
         ref = np.empty(self.n, REFERENCE)
         self.flight.reference(t, self.state(), ref)
         return ref
+
+    @property
+    def tracked(self) -> np.ndarray:
+        """(N,) REFERENCE records: what each vehicle tracked at the last step."""
+        return self._ref
+
+    def flown(self) -> None:
+        """After steps flown outside :meth:`step` by the same kernels (the headless runner's
+        compiled loop): the rotor speeds they commanded last."""
+        self._rotor_speed[:] = self.controller.command['rotor_speed']
 
     def step(self, t: float) -> Step:
         """The scripted commands due, the failsafes, the reference and the command for time t;

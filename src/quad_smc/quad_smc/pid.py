@@ -281,6 +281,17 @@ def control_step(p, rotors, t: float, pos, vel, euler, euler_rate, ref, mem, out
     mem.t, mem.started = max(mem.t, t) if mem.started else t, True
 
 
+@njit(cache=True)
+def fly_vehicle(fp, fmem, table, rows, t: float, pos, vel, euler, rates, pose_age: float, ref,
+                log, p, rotors, mem, out) -> bool:
+    """One vehicle's flight-manager step, then the cascade into ``out``; whether its motors
+    run (the compiled headless loop, quad_tools.compiled_loop)."""
+    active = vehicle_step(fp, fmem, table, rows, t, pos, vel, euler, rates, pose_age, ref, log)
+    control_step(p, rotors, t, pos, vel, euler, rates, ref, mem, out, active)
+    commanded(fmem, out.thrust, active)
+    return active
+
+
 def _control_batch(p, rotors, t: float, pos, vel, euler, rates, ref, active, mem, out) -> None:
     for i in prange(pos.shape[0]):
         control_step(p[0], rotors[0], t, pos[i], vel[i], euler[i], rates[i], ref[i], mem[i],
@@ -292,12 +303,10 @@ def _fly_batch(fp, fmem, table, rows, t: float, pos, vel, euler, rates, pose_age
     """The flight manager's step and then the cascade, for every vehicle, in one call."""
     count = 0
     for i in prange(pos.shape[0]):
-        active[i] = vehicle_step(fp[0], fmem[i], table, rows, t, pos[i], vel[i], euler[i],
-                                 rates[i], pose_age[i], ref[i], log[i])
+        active[i] = fly_vehicle(fp[0], fmem[i], table, rows, t, pos[i], vel[i], euler[i],
+                                rates[i], pose_age[i], ref[i], log[i], p[0], rotors[0], mem[i],
+                                out[i])
         count += changes(log[i])
-        control_step(p[0], rotors[0], t, pos[i], vel[i], euler[i], rates[i], ref[i], mem[i],
-                     out[i], active[i])
-        commanded(fmem[i], out[i].thrust, active[i])
     return count
 
 
@@ -311,6 +320,7 @@ class CascadedPid(KernelController):
     MEMORY = MEMORY
     CONTROL = (control_serial, control_parallel)
     FLY = (fly_serial, fly_parallel)
+    VEHICLE = fly_vehicle
 
 
 def build_pid(cfg: PidConfig, nominal: Airframe, max_step_s: float) -> CascadedPid:

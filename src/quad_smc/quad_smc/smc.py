@@ -246,6 +246,19 @@ def control_step(p, rotors, t: float, pos, vel, euler, rates, ref, mem, out,
     mem.t, mem.started = max(mem.t, t) if mem.started else t, True
 
 
+@njit(cache=True)
+def fly_vehicle(fp, fmem, table, rows, t: float, pos, vel, euler, rates, pose_age: float, ref,
+                log, p, rotors, mem, out) -> bool:
+    """One vehicle's flight-manager step (quad_smc.flight.vehicle_step), then the law into
+    ``out``; whether its motors run (the compiled headless loop, quad_tools.compiled_loop)."""
+    active = vehicle_step(fp, fmem, table, rows, t, pos, vel, euler, rates, pose_age, ref, log)
+    # No Φ shared with other vehicles: control_step computes it for the step that passed.
+    control_step(p, rotors, t, pos, vel, euler, rates, ref, mem, out, -1.0,
+                 (0.0, 0.0, 0.0, 0.0), active)
+    commanded(fmem, out.thrust, active)
+    return active
+
+
 def _control_batch(p, rotors, t: float, pos, vel, euler, rates, ref, active, mem, out) -> None:
     """Every vehicle of a batch on its reference; inactive ones (motors off by the flight
     manager) keep their memory."""

@@ -13,20 +13,28 @@ from quad_core.rotation import wrap_angle
 
 
 @njit(cache=True)
+def accumulate(i: int, pos: np.ndarray, ref_pos: np.ndarray, yaw: float, ref_yaw: float,
+               settled: bool, limit: float, sum_sq: np.ndarray, max_error: np.ndarray,
+               max_yaw_error: np.ndarray, diverged: np.ndarray) -> None:
+    """Fold one step of vehicle i into its sums: position (3,) and yaw against its reference."""
+    err = math.sqrt((pos[0] - ref_pos[0]) ** 2 + (pos[1] - ref_pos[1]) ** 2
+                    + (pos[2] - ref_pos[2]) ** 2)
+    sum_sq[i] += err * err
+    if not err <= limit:  # NaN counts as diverged
+        diverged[i] = True
+    if settled:
+        max_error[i] = max(max_error[i], err if math.isfinite(err) else math.inf)
+        yaw_err = abs(wrap_angle(yaw - ref_yaw))
+        max_yaw_error[i] = max(max_yaw_error[i], yaw_err if math.isfinite(yaw_err) else math.inf)
+
+
+@njit(cache=True)
 def _accumulate(pos: np.ndarray, ref_pos: np.ndarray, yaw: np.ndarray, ref_yaw: np.ndarray,
                 settled: bool, limit: float, sum_sq: np.ndarray, max_error: np.ndarray,
                 max_yaw_error: np.ndarray, diverged: np.ndarray) -> None:
     for i in range(pos.shape[0]):
-        err = math.sqrt((pos[i, 0] - ref_pos[i, 0]) ** 2 + (pos[i, 1] - ref_pos[i, 1]) ** 2
-                        + (pos[i, 2] - ref_pos[i, 2]) ** 2)
-        sum_sq[i] += err * err
-        if not err <= limit:  # NaN counts as diverged
-            diverged[i] = True
-        if settled:
-            max_error[i] = max(max_error[i], err if math.isfinite(err) else math.inf)
-            yaw_err = abs(wrap_angle(yaw[i] - ref_yaw[i]))
-            max_yaw_error[i] = max(max_yaw_error[i],
-                                   yaw_err if math.isfinite(yaw_err) else math.inf)
+        accumulate(i, pos[i], ref_pos[i], yaw[i], ref_yaw[i], settled, limit, sum_sq,
+                   max_error, max_yaw_error, diverged)
 
 
 @dataclass

@@ -8,7 +8,8 @@ call is compiled (or, when already cached, loaded):
 - for every scenario in ``config/scenarios`` and every controller preset in
   ``config/controllers`` (each on the first scenario that can fly it): the simulator's plant and
   sensors as ``sim_node`` steps them, the onboard stack as ``smc_node`` feeds it (on the
-  estimator and on ground truth), and the headless runner on one vehicle and on a batch large
+  estimator and on ground truth), and the headless runner on one vehicle (recorded, and in its
+  compiled loop) and on a batch large
   enough for the parallel kernels (Monte Carlo, the campaign, the benches), with the sensor
   rows of a Monte Carlo rerun;
 - the bridge's Vicon UDP path (the simulator's emitter, the receiver, the conditioner) and a
@@ -83,6 +84,7 @@ def fly(sc: Scenario) -> None:
     setup = prepare(sc)
     truth = sc.true_params.apply(setup.nominal)
     simulate(setup, [truth], record=True)
+    simulate(setup, [truth])
     simulate(setup, [truth] * BATCH)
     simulate(setup, [truth], record=True, sensor_rows=(np.array([BATCH - 1]), BATCH))
 

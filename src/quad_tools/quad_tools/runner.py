@@ -34,6 +34,7 @@ from quad_sim.sensors import TIME_EPS, MocapSample, SensorSuite
 from quad_smc.flight import Transition
 from quad_smc.onboard import Law, Onboard, Step, build_law
 from quad_smc.trajectory import Trajectory
+from quad_tools import compiled_loop
 from quad_tools.metrics import BatchMetrics
 from quad_tools.scenario import Scenario, load_scenario
 
@@ -154,7 +155,8 @@ def onboard_for(setup: Setup, n: int) -> Onboard:
 def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
              progress: Callable[[float], None] | None = None,
              sensor_rows: tuple[np.ndarray, int] | None = None,
-             link: Link | None = None) -> tuple[BatchMetrics, Recording | None]:
+             link: Link | None = None, compiled: bool = True,
+             ) -> tuple[BatchMetrics, Recording | None]:
     """Fly ``len(airframes)`` vehicles (their true parameters) through the scenario.
 
     Each vehicle flies the onboard stack (:class:`quad_smc.onboard.Onboard`): with ideal
@@ -165,6 +167,9 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
     at the control steps. ``sensor_rows`` (rows, batch size) replays the sensor noise those
     rows had in a batch. ``link`` carries each mocap frame to the estimator (default: as it
     is; the fault matrix sends it through the bridge's Vicon receiver and conditioner).
+    Unrecorded runs on ground truth fly their plain steps in compiled calls
+    (:mod:`quad_tools.compiled_loop`); ``compiled`` false flies every step from here, as the
+    tests compare.
     """
     sc = setup.scenario
     plant = Plant(sc.plant, params.pack(airframes), schedule(sc.disturbances), sc.plant_step_s,
@@ -183,10 +188,20 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
     metrics = BatchMetrics(n, sc.settle_s, sc.divergence_m)
     rec = _Recorder(steps) if record else None
     stale = np.zeros(n, dtype=int)
-    step, tick = None, 0
+    step, tick, k = None, 0, 0
     report_every = max(1, steps // 100)
+    plain = compiled and rec is None and compiled_loop.plain(onboard, plant)
     with np.errstate(all='ignore'):  # diverging vehicles overflow; they are flagged, not fatal
-        for k in range(steps):
+        while k < steps:
+            if progress is not None and k % report_every == 0:
+                progress(k / steps)
+            # The plain steps up to the next command or progress report, in one compiled call.
+            end = onboard.next_due(k, min(steps, (k // report_every + 1) * report_every),
+                                   period) if plain else k
+            if end > k and (flown := compiled_loop.fly(onboard, plant, x, voltage, k, end,
+                                                       period, every, metrics)) is not None:
+                voltage, tick, k, step = flown, (end - 1) * every, end, None
+                continue
             # To control step k, stopping at each sensor instant on the way (plant ticks).
             while sensors is not None:
                 sensed = math.ceil((sensors.next_time() - TIME_EPS) / h)
@@ -214,8 +229,7 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
             metrics.update(t, truth.position, ref['position'], truth.euler[:, 2], ref['yaw'])
             if rec is not None:
                 rec.store(k, t, truth, ref, step)
-            if progress is not None and k % report_every == 0:
-                progress(k / steps)
+            k += 1
     if rec is None:
         return metrics, None
     return metrics, rec.finish(onboard, stale, period)
