@@ -354,3 +354,19 @@ def test_docs_wire_md_lists_exactly_the_contracts_topics():
     assert wire.table_markdown() in text
     rows = re.findall(r'^\| `(/[^`]+)` \| ([^ |]+) \| ([a-z]+) \|', text, re.MULTILINE)
     assert rows == [(t.name, t.type_name, t.qos) for t in wire.TOPICS.values()]
+
+
+def test_a_message_filled_again_reads_as_a_new_one():
+    """The controller fills one motor command and one reference pose every step: each fill
+    leaves what a freshly built message holds, nothing of the step before."""
+    motor, pose = None, None
+    for k, scale in enumerate((1.0, -2.5)):
+        voltage, speed = scale * np.arange(4.0), scale * np.arange(4.0, 8.0)
+        position, q = scale * np.array([1.0, 2.0, 3.0]), np.array([0.6, 0.0, 0.8, 0.0])
+        motor = wire.encode_motor(0.1 * k, voltage, speed, into=motor)
+        pose = wire.encode_pose(0.1 * k, position, q, into=pose)
+        assert motor == wire.encode_motor(0.1 * k, voltage, speed)
+        assert pose == wire.encode_pose(0.1 * k, position, q)
+        t, got_voltage, got_speed = wire.decode_motor(motor)
+        assert t == 0.1 * k and got_voltage.tolist() == voltage.tolist()
+        assert got_speed.tolist() == speed.tolist()

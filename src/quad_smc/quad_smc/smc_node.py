@@ -15,7 +15,9 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
+from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
+from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from quad_core import wire
@@ -89,6 +91,9 @@ class SmcNode(SuiteNode):
         self._logged = 0
         self.dropped = {'pose': 0, 'imu': 0, 'truth': 0}
         self._paths = (Path(), Path())
+        #: The motor command and the reference, filled again every step.
+        self._motor: JointState | None = None
+        self._reference: PoseStamped | None = None
         self._interfaces()
 
     def _interfaces(self) -> None:
@@ -215,10 +220,15 @@ class SmcNode(SuiteNode):
         step = self.onboard.step(t)
         cmd, ref = step.command[0], step.reference[0]
         stamp = wire.to_time(t)
-        self.pub_motor.publish(wire.encode_motor(stamp, cmd['voltage'], cmd['rotor_speed']))
+        # One message each, filled again every step (published at once, so never shared).
+        self._motor = wire.encode_motor(stamp, cmd['voltage'], cmd['rotor_speed'],
+                                        into=self._motor)
+        self.pub_motor.publish(self._motor)
         if step.active[0]:
             yaw_q = quat_from_euler(0.0, 0.0, float(ref['yaw']))
-            self.pub_reference.publish(wire.encode_pose(stamp, ref['position'], yaw_q))
+            self._reference = wire.encode_pose(stamp, ref['position'], yaw_q,
+                                               into=self._reference)
+            self.pub_reference.publish(self._reference)
         self._steps += 1
         if self._steps % self.cfg.telemetry_every == 0 and step.active[0]:
             self._publish_telemetry(step)
