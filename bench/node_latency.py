@@ -12,7 +12,9 @@ For each it reports the latency from sending a sample to receiving the command s
 (p50, p99, max; arrival as the middleware stamps it), the cycles missed (no command before the
 next sample was sent) and the samples never answered (``smc_node`` folds samples that queued up
 while it was busy into one command, for the latest). Both run in the same invocation, one
-after the other; only their ratio is comparable across machines (the host may be busy).
+after the other; only their ratio is comparable across machines (the host may be busy). It
+ends with the bounds issue 11 sets against the echo: late answers at most 2 percentage points
+more, no sample lost that the echo answered, p99 within 1.3x.
 
 Run from the repository root::
 
@@ -40,6 +42,8 @@ from quad_tools.fly import executable, node_env
 from quad_tools.wiring import NodeSpec, params_file
 
 PERIOD_S = 1e-3
+#: The bounds against the echo in the same run: late answers (percentage points more), p99.
+LATE_POINTS, P99_RATIO = 2.0, 1.3
 #: The sensor topics as in real time.
 SENSOR_DATA = wire.SENSOR_QOS['sensor_data']
 POSE_EVERY = 10
@@ -168,9 +172,24 @@ def main() -> None:
     for name, r in results.items():
         print(f"{name:<18}{r['samples']:>9}{r['p50_us']:>9.0f}{r['p99_us']:>9.0f}"
               f"{r['max_us']:>10.0f}{r['missed']:>8}{r['lost']:>7}")
-    floor, smc = results['bare rclpy echo'], results['smc_node']
-    print(f"smc_node / bare echo: p50 {smc['p50_us'] / floor['p50_us']:.2f}x, "
-          f"p99 {smc['p99_us'] / floor['p99_us']:.2f}x")
+    report_bounds(results['bare rclpy echo'], results['smc_node'])
+
+
+def report_bounds(floor: dict[str, float], smc: dict[str, float]) -> None:
+    """The ratios against the echo, each with the bound issue 11 sets and whether it holds."""
+    late = {name: 100.0 * r['missed'] / r['samples'] for name, r in (('echo', floor),
+                                                                      ('smc', smc))}
+    extra, p99 = late['smc'] - late['echo'], smc['p99_us'] / floor['p99_us']
+    checks = [
+        (f"late: {late['smc']:.1f} % against the echo's {late['echo']:.1f} % "
+         f'({extra:+.1f} points; bound +{LATE_POINTS:g})', extra <= LATE_POINTS),
+        (f"lost: {smc['lost']} against the echo's {floor['lost']} (bound: no more)",
+         smc['lost'] <= floor['lost']),
+        (f'p99: {p99:.2f}x the echo\'s (bound {P99_RATIO:g}x)', p99 <= P99_RATIO),
+    ]
+    print(f"smc_node / bare echo: p50 {smc['p50_us'] / floor['p50_us']:.2f}x")
+    for text, holds in checks:
+        print(f"  {text}: {'holds' if holds else 'MISSED'}")
 
 
 if __name__ == '__main__':

@@ -6,12 +6,14 @@ with its failsafes and the SMC), its plain steps in compiled calls of many steps
 
 a. One vehicle, ``rigid_body`` plant (RK4) and the SMC, both at 1 kHz, on the paper's helix:
    the real-time factor (simulated s / wall s, target >= 100x) and the wall time per step,
-   against two baselines timed in the same run: a Python loop calling a trivial numba function
-   once per step (the floor of any loop that steps from Python) and the plant alone (no
+   against three baselines timed in the same run: a Python loop calling a trivial numba
+   function once per step (the floor of any loop that steps from Python), the same flight with
+   every step from Python (``simulate(..., compiled=False)``) and the plant alone (no
    controller, all steps in one compiled call).
 b. A batch of N = 10,000 vehicles drawn from the scenario's uncertainty ranges, SMC at 500 Hz,
    plant at 1 ms: vehicle-steps per second (plant RK4 steps and control steps; target >= 4e6
-   plant steps/s), against the same scenario flown with N = 1, and numba's threading layer.
+   plant steps/s), against the same scenario flown with N = 1 and with every step from Python,
+   and numba's threading layer.
 
 Every kernel is compiled (warmed up) before anything is timed; each timing is the best of
 ``--repeats`` runs. Only ratios within one run are comparable: the host may be busy.
@@ -86,15 +88,16 @@ def best_of(repeats: int, run: Callable[[], object]) -> float:
     return min(walls)
 
 
-def timed_flights(setup: Setup, airframes: list[Airframe], repeats: int,
-                  label: str) -> tuple[float, float, BatchMetrics]:
+def timed_flights(setup: Setup, airframes: list[Airframe], repeats: int, label: str,
+                  compiled: bool = True) -> tuple[float, float, BatchMetrics]:
     """Best wall time of ``repeats`` closed-loop runs, the CPU seconds of that run per wall
-    second, and its metrics; the first run shows its progress."""
+    second, and its metrics; the first run shows its progress. ``compiled`` false: every step
+    from Python (the baseline of the compiled loop)."""
     best, metrics = (float('inf'), 0.0), None
     for i in range(repeats):
         show = progress_printer(label) if i == 0 else None
         start, cpu = time.perf_counter(), time.process_time()
-        metrics, _ = simulate(setup, airframes, progress=show)
+        metrics, _ = simulate(setup, airframes, progress=show, compiled=compiled)
         wall = time.perf_counter() - start
         best = min(best, (wall, (time.process_time() - cpu) / wall))
     return best[0], best[1], metrics
@@ -167,16 +170,17 @@ def single_vehicle(args: argparse.Namespace, base: Scenario) -> None:
     floor = best_of(args.repeats, lambda: trivial_loop(steps))
     plant_only = best_of(args.repeats, plant_alone(setup, airframes))
     wall, _, metrics = timed_flights(setup, airframes, args.repeats, 'single vehicle')
+    stepped = timed_flights(setup, airframes, 1, 'every step from Python', compiled=False)[0]
     per_step = wall / steps
     verdict = 'meets' if sc.duration_s / wall >= REAL_TIME_TARGET else 'MISSES'
     rows = [('python loop + trivial njit call', floor), ('plant alone (hover voltage)', plant_only),
-            ('closed loop (simulate)', wall)]
+            ('every step from Python', stepped), ('closed loop (simulate)', wall)]
     for label, w in rows:
         print(f'   {label:32s} {w:8.3f} s wall  {w / steps * 1e6:7.2f} us/step  '
               f'{sc.duration_s / w:8.1f}x real time')
     print(f'   real-time factor {sc.duration_s / wall:.1f}x ({verdict} the {REAL_TIME_TARGET:g}x '
           f'target), {per_step * 1e6:.2f} us per control step')
-    print(f'   ratio: closed loop / trivial loop = {wall / floor:.1f}, '
+    print(f'   ratio: every step from Python / compiled loop = {stepped / wall:.1f}, '
           f'closed loop / plant alone = {wall / plant_only:.2f} '
           f'(plant share {plant_only / wall:.0%})')
     print(f'   sanity: RMSE {metrics.rmse[0] * 1e3:.2f} mm, diverged {bool(metrics.diverged[0])}')
@@ -224,6 +228,10 @@ def batch(args: argparse.Namespace, base: Scenario) -> None:
           f'({numba.get_num_threads()} threads)')
     single = min(single, best_of(args.repeats, lambda: simulate(setup, one)))
     _batch_report(len(fleet), plant_steps, control_steps, single, wall)
+    stepped = timed_flights(setup, fleet, 1, 'every step from Python', compiled=False)[0]
+    print(f'   every step from Python: {stepped:8.3f} s wall '
+          f'{len(fleet) * plant_steps / stepped:12,.0f} vehicle plant-steps/s; the compiled loop '
+          f'is {stepped / wall:.2f}x as fast')
     print(f'   sanity: {int(metrics.diverged.sum())} of {len(fleet)} diverged, worst RMSE '
           f'{np.nanmax(metrics.rmse) * 1e3:.2f} mm')
 

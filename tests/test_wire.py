@@ -370,3 +370,15 @@ def test_a_message_filled_again_reads_as_a_new_one():
         t, got_voltage, got_speed = wire.decode_motor(motor)
         assert t == 0.1 * k and got_voltage.tolist() == voltage.tolist()
         assert got_speed.tolist() == speed.tolist()
+
+
+@pytest.mark.parametrize('bad', [np.nan, np.inf, -np.inf])
+def test_one_non_finite_value_anywhere_is_not_finite(bad):
+    assert wire.finite(1.0, np.ones(3), np.ones((2, 4)))
+    for where in range(4):
+        values = [np.zeros(3), np.zeros(4), np.zeros((2, 3)), 0.0]
+        if where == 3:
+            values[3] = bad
+        else:
+            values[where].flat[-1] = bad
+        assert not wire.finite(*values), where
