@@ -22,6 +22,7 @@ does not support (the bridge's UDP input).
 
 from __future__ import annotations
 
+import faulthandler
 import json
 import signal
 import sys
@@ -56,6 +57,9 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 LOADING_EVERY_S, STOP_POLL_S = 5.0, 0.1
 #: How long a stopping node waits in all for its last reliable messages to be acknowledged.
 ACK_TIMEOUT_S = 5.0
+#: A teardown and exit (destroying the node, shutting rclpy down) longer than this dumps every
+#: thread's Python stack into the node's log, s.
+TEARDOWN_DUMP_S = 5.0
 #: How often a node that is not yet ready looks at its matched counts.
 READY_POLL_S = 0.02
 READY = 'ready'
@@ -265,6 +269,10 @@ def run(make_node: Callable[[], Node], name: str, args: list[str] | None = None)
         finally:
             if node is not None:
                 _finish(node)
+                # Its work is done. Should the teardown or the exit after it hang in the
+                # middleware (seen twice in ./quad fly's stop: the node killed after 15 s), its
+                # log says where; a process that exits in time never prints it.
+                faulthandler.dump_traceback_later(TEARDOWN_DUMP_S)
                 node.destroy_node()
             rclpy.try_shutdown()
     return code
