@@ -143,11 +143,15 @@ class Onboard:
         j·``period_s``), else ``end``."""
         if not self.commands:
             return end
-        t_s = self.commands[0].t_s
-        due = max(k, math.ceil((t_s - DUE_EPS_S) / period_s) - 1)
-        while due < end and t_s > due * period_s + DUE_EPS_S:
+        # From one step before the estimate (rounding), to the first step _due says is.
+        due = max(k, math.ceil((self.commands[0].t_s - DUE_EPS_S) / period_s) - 1)
+        while due < end and not self._due(due * period_s):
             due += 1
         return min(due, end)
+
+    def _due(self, t: float) -> bool:
+        """Whether the next scripted command is due at t."""
+        return bool(self.commands) and self.commands[0].t_s <= t + DUE_EPS_S
 
     def on_pose(self, stamp: float, position: np.ndarray, quaternion: np.ndarray,
                 valid: np.ndarray | None = None) -> None:
@@ -208,7 +212,7 @@ class Onboard:
         """The scripted commands due, the failsafes, the reference and the command for time t;
         motors off until a first state is known. The step's arrays are this stack's, valid
         until its next step."""
-        while self.commands and self.commands[0].t_s <= t + DUE_EPS_S:
+        while self._due(t):
             self.command(self.commands.pop(0).command, t)
         state = self.truth if self.estimator is None else self.estimator.state()
         force = None if self.estimator is None else self.estimator.specific_force_z
