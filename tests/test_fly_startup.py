@@ -31,6 +31,24 @@ def make():
 
 sys.exit(nodes.run(make, 'slow'))
 '''
+HUNG_NODE = r'''
+import pathlib, sys, threading
+from quad_core import nodes
+
+class Hung(nodes.SuiteNode):
+    def close(self):
+        pathlib.Path(sys.argv[1]).write_text('closed')  # its own last work: done, in full
+
+    def destroy_node(self):
+        threading.Event().wait()  # the middleware's teardown, hung
+
+def make():
+    node = Hung('hung')
+    node.create_timer(0.05, lambda: node.finish(0))
+    return node
+
+sys.exit(nodes.run(make, 'hung'))
+'''
 RUNNER = r'''
 import sys
 from quad_core.nodes import COMPILES  # counts from here on
@@ -86,6 +104,20 @@ def test_a_node_still_loading_says_so_and_stops_cleanly(tmp_path, env):
         assert node.wait(60) == 0
         text = log.read_text()
         assert 'Traceback' not in text and ('sent: {' in text) == loaded, text
+
+
+def test_a_hung_teardown_is_bounded_with_every_stack_in_the_log(tmp_path, env):
+    """The node's work done (its last messages acknowledged, its own close finished), a teardown
+    hung in the middleware ends the process by itself with TEARDOWN_HUNG and says where."""
+    script, closed = tmp_path / 'hung.py', tmp_path / 'closed'
+    script.write_text(HUNG_NODE)
+    node = subprocess.run([sys.executable, str(script), str(closed)], env=env, timeout=120,
+                          capture_output=True, text=True)  # for a real hang only
+    assert node.returncode == nodes.TEARDOWN_HUNG, node.stderr
+    assert closed.read_text() == 'closed'
+    assert 'sent: {' in node.stderr
+    assert f'Timeout (0:00:{nodes.TEARDOWN_S:02.0f})!' in node.stderr, node.stderr
+    assert 'in destroy_node' in node.stderr and 'in _teardown' in node.stderr, node.stderr
 
 
 def test_a_node_shut_down_from_elsewhere_stops_without_a_traceback(env):

@@ -13,7 +13,13 @@ A node's life, as its log tells it:
    says what it waits for, on ``~/ready`` (:data:`quad_core.wire.READY`) and in the log;
 4. on SIGINT, SIGTERM or SIGHUP, or when the node ends itself (:meth:`SuiteNode.finish`):
    every reliable message it sent is acknowledged by its subscribers (the recorder) before it
-   exits, and it logs ``sent: {topic: count}``; no traceback on a normal stop.
+   exits, and it logs ``sent: {topic: count}``; no traceback on a normal stop;
+5. its own last work (:meth:`SuiteNode.close`: the recorder closes its bag), then the
+   middleware teardown, in order and bounded by :data:`TEARDOWN_S`: the node's entities, rclpy's
+   shutdown and the DDS participant. A teardown left to the garbage collector at interpreter
+   exit has no bound and no stack to show; one that hangs here (Fast DDS and rclpy have known
+   teardown hangs) dumps every thread's stack into the log and exits with
+   :data:`TEARDOWN_HUNG`, instead of waiting to be killed.
 
 A node is spun by rclpy's C++ events executor (several times cheaper per message than the
 Python executors, which lockstep feels), unless it has a guard condition, which that executor
@@ -57,9 +63,13 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 LOADING_EVERY_S, STOP_POLL_S = 5.0, 0.1
 #: How long a stopping node waits in all for its last reliable messages to be acknowledged.
 ACK_TIMEOUT_S = 5.0
-#: A teardown and exit (destroying the node, shutting rclpy down) longer than this dumps every
-#: thread's Python stack into the node's log, s.
-TEARDOWN_DUMP_S = 5.0
+#: How long the middleware teardown may take once a node's work is done (destroying its
+#: entities, shutting rclpy down, deleting the DDS participant), s. Past it the node's log gets
+#: every thread's stack and the process exits with TEARDOWN_HUNG.
+TEARDOWN_S = 5.0
+#: Exit code of a node whose middleware teardown hung (faulthandler's, which exits from its own
+#: C thread: a thread stuck in the middleware may hold the GIL).
+TEARDOWN_HUNG = 1
 #: How often a node that is not yet ready looks at its matched counts.
 READY_POLL_S = 0.02
 READY = 'ready'
@@ -114,6 +124,11 @@ class SuiteNode(Node):
     readiness: Readiness
     #: Set by :meth:`finish`: the node's spin ends with this exit code.
     exit_code: int | None = None
+
+    def close(self) -> object:
+        """The node's own last work, after its last messages are acknowledged and before the
+        middleware is torn down (outside that bound: closing a large bag may take a while)."""
+        return None
 
     def finish(self, code: int) -> None:
         """End the node's run with ``code`` once the callback returns (raising SystemExit from
@@ -269,13 +284,21 @@ def run(make_node: Callable[[], Node], name: str, args: list[str] | None = None)
         finally:
             if node is not None:
                 _finish(node)
-                # Its work is done. Should the teardown or the exit after it hang in the
-                # middleware (seen twice in ./quad fly's stop: the node killed after 15 s), its
-                # log says where; a process that exits in time never prints it.
-                faulthandler.dump_traceback_later(TEARDOWN_DUMP_S)
-                node.destroy_node()
-            rclpy.try_shutdown()
+                if isinstance(node, SuiteNode):
+                    node.close()
+            _teardown(node)
     return code
+
+
+def _teardown(node: Node | None) -> None:
+    """Destroy the node, shut rclpy down and delete the DDS participant, within TEARDOWN_S."""
+    context = rclpy.get_default_context()  # the node's; try_shutdown puts a new one in its place
+    faulthandler.dump_traceback_later(TEARDOWN_S, exit=True)
+    if node is not None:
+        node.destroy_node()
+    rclpy.try_shutdown()
+    context.destroy()
+    faulthandler.cancel_dump_traceback_later()
 
 
 def _spin(node: Node, stop: _StopSignals) -> int:

@@ -172,8 +172,8 @@ class Recorder(SuiteNode):
                               info.get('publication_sequence_number') or 0)
 
     def destroy_node(self) -> None:
-        """Close the bag, then destroy the hidden node and this one."""
-        self.close()
+        """Destroy the hidden node and this one (:func:`~quad_core.nodes.run` has closed the
+        bag)."""
         self._intake.destroy_node()
         super().destroy_node()
 
