@@ -148,9 +148,11 @@ OUTPUT_LEVEL = Topic('/quad_smc/output_level', String, 'latched', 'output_level'
                      (SMC,), (BRIDGE,), '`output.level`, once: which setpoints the bridge '
                      'forwards')
 PATH_DESIRED = Topic('/quad_smc/path/desired', Path, 'reliable', 'path', WORLD, None, (SMC,), (),
-                     'the reference, a pose every 0.1 s, at `path_rate_hz`')
+                     'the reference, a pose every 0.1 s, its last `path_length`, at '
+                     '`path_rate_hz` while subscribed')
 PATH_ACTUAL = Topic('/quad_smc/path/actual', Path, 'reliable', 'path', WORLD, None, (SMC,), (),
-                    'the estimate, a pose every 0.1 s, at `path_rate_hz`')
+                    'the estimate, a pose every 0.1 s, its last `path_length`, at '
+                    '`path_rate_hz` while subscribed')
 READY = Topic('/<node>/ready', String, 'latched', 'ready', None, None, SUITE_NODES,
               (SIM, REPLAY_NODE), '`ready`, or what the node waits for')
 

@@ -69,6 +69,10 @@ class SmcParams:
     pose_topic: str = spec(wire.mocap_topic())
     imu_topic: str = spec(wire.IMU.name)
     path_rate_hz: float = spec(2.0, low=0.1, high=50.0, unit='Hz')
+    #: The paths' last this many poses (a pose every 0.1 s: 30 s by default). Publishing a path
+    #: takes about 5 us a pose from the control loop (1 ms at 200 poses; 10 ms at 2000, ten
+    #: samples unanswered at 1 kHz), so a path no one subscribes to is not published at all.
+    path_length: int = spec(300, low=2, high=100_000)
     #: Publish the wrench, setpoint, surfaces and estimate every this many control steps (the
     #: motor command and the reference go out every step).
     telemetry_every: int = spec(1, low=1, high=1000)
@@ -274,11 +278,11 @@ class SmcNode(SuiteNode):
             if path.poses and t - wire.from_time(path.poses[-1].header.stamp) < 0.1:
                 continue
             path.poses.append(wire.encode_pose(t, position, q))
-            del path.poses[:-2000]
+            del path.poses[:-self.cfg.path_length]
 
     def _publish_paths(self) -> None:
         for pub, path in zip(self.pub_paths, self._paths):
-            if path.poses:
+            if path.poses and pub.get_subscription_count():
                 path.header = path.poses[-1].header
                 pub.publish(path)
 
