@@ -292,11 +292,12 @@ def run(make_node: Callable[[], Node], name: str, args: list[str] | None = None)
 
 def _teardown(node: Node | None) -> None:
     """Destroy the node, shut rclpy down and delete the DDS participant, within TEARDOWN_S."""
-    context = rclpy.get_default_context()  # the node's; try_shutdown puts a new one in its place
+    context = rclpy.get_default_context() if node is None else node.context
     faulthandler.dump_traceback_later(TEARDOWN_S, exit=True)
     if node is not None:
         node.destroy_node()
-    rclpy.try_shutdown()
+    context.try_shutdown()
+    rclpy.try_shutdown()  # a fresh default context, should this process init rclpy again
     context.destroy()
     faulthandler.cancel_dump_traceback_later()
 
