@@ -4,7 +4,7 @@
   the attitude stage's body-rate setpoint with the thrust, paired by stamp; the values are those
   of the same onboard stack run here on the same ground truth.
 - The paths: bounded to ``path_length`` poses, and published only while subscribed (a path costs
-  the control loop about 5 us a pose to publish)."""
+  the control loop 5-11 us a pose to publish)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import json
 import re
 import subprocess
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -51,10 +51,12 @@ def truths(start: np.ndarray) -> list:
 
 
 @contextmanager
-def running_smc(tmp_path, env, params: dict) -> Iterator[tuple[rclpy.node.Node, object, Path,
+def running_smc(tmp_path, env, params: dict) -> Iterator[tuple[rclpy.node.Node,
+                                                                Callable[..., None], Path,
                                                                 SmcScenario]]:
-    """smc_node on ground truth (``trigger: sample``, flying its mission), and a probe node with
-    its executor; the node's log and its scenario. The node is stopped (SIGTERM) on leaving."""
+    """smc_node on ground truth (``trigger: sample``, flying its mission); a probe node, the
+    probe's ``spin_until(done, timeout_s)``, the node's log and its scenario. The node is stopped
+    (SIGTERM) on leaving."""
     scenario = tmp_path / 'scenario.yaml'
     scenario.write_text(yaml.safe_dump(SCENARIO))
     spec = NodeSpec('quad_smc', 'quad_smc', 'smc_node', {
@@ -70,22 +72,22 @@ def running_smc(tmp_path, env, params: dict) -> Iterator[tuple[rclpy.node.Node, 
     node = rclpy.create_node('smc_probe', context=context)
     executor = rclpy.executors.SingleThreadedExecutor(context=context)
     executor.add_node(node)
+
+    def spin_until(done: Callable[[], object], timeout_s: float = ANSWER_S) -> None:
+        """Spin the probe until ``done()``, the node still running (the bound: a hang)."""
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            assert proc.poll() is None, log.read_text()
+            assert time.monotonic() < deadline, log.read_text()
+            executor.spin_once(timeout_sec=0.05)
     try:
-        yield node, executor, log, load_sections(SmcScenario, scenario)
+        yield node, spin_until, log, load_sections(SmcScenario, scenario)
     finally:
         proc.terminate()
-        proc.wait(60)
+        proc.wait(10)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
-
-
-def spin_until(executor, done, log: Path, timeout_s: float = ANSWER_S) -> None:
-    """Spin the probe until ``done()`` (the bound fires only on a hang)."""
-    deadline = time.monotonic() + timeout_s
-    while not done():
-        assert time.monotonic() < deadline, log.read_text()
-        executor.spin_once(timeout_sec=0.05)
 
 
 def start_of_mission(smc: SmcScenario) -> np.ndarray:
@@ -95,19 +97,17 @@ def start_of_mission(smc: SmcScenario) -> np.ndarray:
 
 def test_rates_thrust_publishes_the_attitude_stages_body_rates_with_the_thrust(tmp_path, env):
     got: dict[str, list] = {'level': [], 'rates': [], 'wrench': []}
-    with running_smc(tmp_path, env, {'output.level': 'rates_thrust'}) as (node, executor, log,
+    with running_smc(tmp_path, env, {'output.level': 'rates_thrust'}) as (node, spin_until, _,
                                                                           smc):
         wire.subscribe(node, wire.OUTPUT_LEVEL, got['level'].append)
         wire.subscribe(node, wire.BODY_RATE, got['rates'].append)
         wire.subscribe(node, wire.WRENCH, got['wrench'].append)
         truth = wire.advertise(node, wire.TRUTH)
         sent = truths(start_of_mission(smc))
-        spin_until(executor, lambda: truth.get_subscription_count() and got['level'], log,
-                   LOAD_S)
+        spin_until(lambda: truth.get_subscription_count() and got['level'], LOAD_S)
         for msg in sent:  # each a control step (trigger: sample); reliable, in order
             truth.publish(msg)
-        spin_until(executor, lambda: len(got['rates']) >= STEPS and len(got['wrench']) >= STEPS,
-                   log)
+        spin_until(lambda: len(got['rates']) >= STEPS and len(got['wrench']) >= STEPS)
 
     assert [wire.decode_text(s, wire.OUTPUT_LEVEL) for s in got['level']] == ['rates_thrust']
     onboard = Onboard(smc, FlightConfig(), False, FlightPlan(initial_state='mission'))
@@ -127,19 +127,18 @@ def test_rates_thrust_publishes_the_attitude_stages_body_rates_with_the_thrust(t
 
 def test_the_paths_keep_their_last_path_length_poses_and_go_out_only_while_subscribed(
         tmp_path, env):
-    """A path costs the 1 kHz loop about 5 us a pose to publish: it keeps its last
+    """A path costs the 1 kHz loop 5-11 us a pose to publish: it keeps its last
     ``path_length`` poses (a pose every 0.1 s), and one no one subscribes to is not published."""
     paths: list = []
     params = {'path_length': 3, 'path_rate_hz': 50.0}
-    with running_smc(tmp_path, env, params) as (node, executor, log, smc):
+    with running_smc(tmp_path, env, params) as (node, spin_until, log, smc):
         wire.subscribe(node, wire.PATH_ACTUAL, paths.append)  # not the desired path
         truth = wire.advertise(node, wire.TRUTH)
         start, level, still = start_of_mission(smc), (1.0, 0.0, 0.0, 0.0), np.zeros(3)
-        spin_until(executor, lambda: truth.get_subscription_count(), log, LOAD_S)
+        spin_until(truth.get_subscription_count, LOAD_S)
         for k in range(60):  # 1.18 s of hovering at the mission's start, 50 Hz
             truth.publish(wire.encode_odometry(0.02 * k, start, level, still, still))
-        spin_until(executor, lambda: paths and wire.from_time(
-            paths[-1].poses[-1].header.stamp) > 1.0, log)
+        spin_until(lambda: paths and wire.from_time(paths[-1].poses[-1].header.stamp) > 1.0)
 
     assert all(1 <= len(path.poses) <= 3 for path in paths)
     stamps = [wire.from_time(pose.header.stamp) for pose in paths[-1].poses]
