@@ -294,12 +294,14 @@ def _teardown(node: Node | None) -> None:
     """Destroy the node, shut rclpy down and delete the DDS participant, within TEARDOWN_S."""
     context = rclpy.get_default_context() if node is None else node.context
     faulthandler.dump_traceback_later(TEARDOWN_S, exit=True)
-    if node is not None:
-        node.destroy_node()
-    context.try_shutdown()
-    rclpy.try_shutdown()  # a fresh default context, should this process init rclpy again
-    context.destroy()
-    faulthandler.cancel_dump_traceback_later()
+    try:
+        if node is not None:
+            node.destroy_node()
+        context.try_shutdown()
+        rclpy.try_shutdown()  # a fresh default context, should this process init rclpy again
+        context.destroy()
+    finally:  # a teardown that raises is no hang: its exception is what the process ends with
+        faulthandler.cancel_dump_traceback_later()
 
 
 def _spin(node: Node, stop: _StopSignals) -> int:
