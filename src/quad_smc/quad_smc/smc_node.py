@@ -70,8 +70,8 @@ class SmcParams:
     imu_topic: str = spec(wire.IMU.name)
     path_rate_hz: float = spec(2.0, low=0.1, high=50.0, unit='Hz')
     #: The paths' last this many poses (a pose every 0.1 s: 30 s by default). Publishing a path
-    #: takes about 5 us a pose from the control loop (0.6 ms at 100 poses, 10 ms at 2000: ten
-    #: samples unanswered at 1 kHz), so a path no one subscribes to is not published at all.
+    #: takes 5-11 us a pose from the control loop (./quad bench path_publish: 10-21 ms at 2000,
+    #: that many samples unanswered at 1 kHz), so a path no one subscribes to is not published.
     path_length: int = spec(300, low=2, high=100_000)
     #: Publish the wrench, setpoint, surfaces and estimate every this many control steps (the
     #: motor command and the reference go out every step).
