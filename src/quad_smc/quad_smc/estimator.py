@@ -725,10 +725,12 @@ def _mocap_step(stamp: float, position: np.ndarray, quaternion: np.ndarray, vali
 
 @njit(cache=True)
 def _output(hist_s: np.ndarray, hist_u: np.ndarray, head: np.ndarray, out: np.ndarray) -> None:
-    """Position, velocity, Euler angles and Euler rates W⁻¹ (ω − b̂) at the newest entry."""
+    """Position, velocity, Euler angles and Euler rates W⁻¹ (ω − b̂) at the newest entry, and
+    the specific force along body z less its bias."""
     for i in range(out.shape[0]):
         s, u = hist_s[i, head[i]], hist_u[i, head[i]]
         out[i, 0:6] = s[POS:VEL + 3]
+        out[i, 12] = u[5] - s[ABIAS + 2]
         roll, pitch, yaw = euler_from_quat(s[QUAT], s[QUAT + 1], s[QUAT + 2], s[QUAT + 3])
         out[i, 6], out[i, 7], out[i, 8] = roll, pitch, yaw
         out[i, 9], out[i, 10], out[i, 11] = euler_rates_from_body(
@@ -873,9 +875,14 @@ class StateEstimator:
 
     def state(self) -> VehicleState:
         """The estimate at the newest IMU time."""
-        out = np.empty((self._head.shape[0], 12))
+        return self.estimate()[0]
+
+    def estimate(self) -> tuple[VehicleState, np.ndarray]:
+        """The estimate at the newest IMU time and :attr:`specific_force_z`, in one compiled
+        call (the 1 kHz step reads both)."""
+        out = np.empty((self._head.shape[0], 13))
         _output(self._hist_s, self._hist_u, self._head, out)
-        return VehicleState(out[:, 0:3], out[:, 3:6], out[:, 6:9], out[:, 9:12])
+        return VehicleState(out[:, 0:3], out[:, 3:6], out[:, 6:9], out[:, 9:12]), out[:, 12]
 
     @property
     def time_s(self) -> np.ndarray:
@@ -901,7 +908,7 @@ class StateEstimator:
     def specific_force_z(self) -> np.ndarray:
         """(N,) the newest IMU sample's specific force along body z less its estimated bias,
         m/s² (about g on the ground or in a hover, whatever the pose says)."""
-        return self._hist_u[self._index, self._head, 5] - self._newest()[:, ABIAS + 2]
+        return self.estimate()[1]
 
     @property
     def gyro_bias(self) -> np.ndarray:
