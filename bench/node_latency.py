@@ -10,11 +10,11 @@ b. ``smc_node`` as flown (``trigger: sample``: the estimator and the SMC on ever
 
 For each it reports the latency from sending a sample to receiving the command stamped with it
 (p50, p99, max; arrival as the middleware stamps it), the cycles missed (no command before the
-next sample was sent) and the samples never answered (``smc_node`` folds samples that queued up
-while it was busy into one command, for the latest). Both run in the same invocation, one
-after the other; only their ratio is comparable across machines (the host may be busy). It
-ends with the bounds issue 11 sets against the echo: late answers at most 2 percentage points
-more, no sample lost that the echo answered, p99 within 1.3x.
+next sample was sent) and the samples never answered (lost, or for ``smc_node`` folded: one
+that queued up more than 5 ms behind the newest only feeds its estimator). Both run in the
+same invocation, one after the other; only their ratio is comparable across machines (the
+host may be busy). It ends with the bounds issue 11 sets against the echo: late answers at
+most 2 percentage points more, no sample lost that the echo answered, p99 within 1.3x.
 
 Run from the repository root::
 

@@ -25,8 +25,6 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
-from hypothesis import given, settings
-from hypothesis import strategies as st
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
@@ -34,10 +32,8 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from rclpy.serialization import serialize_message
 
 from quad_core import wire
-from quad_mocap_bridge.bridge_node import PoseWire
 
 PUBLISHER = r'''
 import json, math, sys, time
@@ -360,13 +356,3 @@ def test_sim_time_stale_on_the_ros_clock_and_quiet_without_clock(env, probe, bod
     assert ages and all(0.5 < a <= 2.52 for a in ages), ages  # simulation seconds
 
 
-@settings(max_examples=200, deadline=None)
-@given(st.integers(-2**31 * 10**9, 2**31 * 10**9 - 1),
-       st.tuples(*[st.floats(allow_nan=False)] * 3), st.tuples(*[st.floats(-1, 1)] * 4),
-       st.sampled_from(['world', 'map', '', 'a_much_longer_frame_name']))
-def test_pose_wire_is_rclpy_serialisation_byte_for_byte(stamp_ns, xyz, wxyz, frame):
-    """The bridge publishes poses as bytes it writes into a template (PoseWire): they must be
-    what rclpy serialises for the same message."""
-    msg = wire.encode_pose(0.0, xyz, wxyz, frame)
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 10**9)
-    assert PoseWire(frame).encode(stamp_ns, xyz, wxyz) == serialize_message(msg)

@@ -5,13 +5,19 @@ messages are built without rclpy.init)."""
 from __future__ import annotations
 
 import ast
+import functools
 import re
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from rclpy.qos import QoSProfile
+from rclpy.serialization import deserialize_message
+from rosbags.typesys import Stores, get_typestore
+from sensor_msgs.msg import JointState
 
 from quad_core import wire
 from quad_core.types import FLIGHT_STATES, OUTPUT_LEVELS
@@ -356,20 +362,74 @@ def test_docs_wire_md_lists_exactly_the_contracts_topics():
     assert rows == [(t.name, t.type_name, t.qos) for t in wire.TOPICS.values()]
 
 
-def test_a_message_filled_again_reads_as_a_new_one():
-    """The controller fills one motor command and one reference pose every step: each fill
-    leaves what a freshly built message holds, nothing of the step before."""
-    motor, pose = None, None
-    for k, scale in enumerate((1.0, -2.5)):
-        voltage, speed = scale * np.arange(4.0), scale * np.arange(4.0, 8.0)
-        position, q = scale * np.array([1.0, 2.0, 3.0]), np.array([0.6, 0.0, 0.8, 0.0])
-        motor = wire.encode_motor(0.1 * k, voltage, speed, into=motor)
-        pose = wire.encode_pose(0.1 * k, position, q, into=pose)
-        assert motor == wire.encode_motor(0.1 * k, voltage, speed)
-        assert pose == wire.encode_pose(0.1 * k, position, q)
-        t, got_voltage, got_speed = wire.decode_motor(motor)
-        assert t == 0.1 * k and got_voltage.tolist() == voltage.tolist()
-        assert got_speed.tolist() == speed.tolist()
+ROSBAGS = get_typestore(Stores.ROS2_JAZZY)
+STAMPS_NS = st.integers(-2**31 * 10**9, 2**31 * 10**9 - 1)
+#: Each encoder the nodes serialise in place, with its value shapes after the stamp.
+IN_PLACE = {
+    'pose': (wire.encode_pose, (3, 4)),
+    'pose in another frame': (functools.partial(wire.encode_pose, frame='a_longer_frame'),
+                              (3, 4)),
+    'motor': (wire.encode_motor, (4, 4)),
+    'wrench': (wire.encode_wrench, (None, 3)),
+    'surfaces': (wire.encode_surfaces, (3, 3)),
+    'odometry': (wire.encode_odometry, (3, 4, 3, 3)),
+    'attitude': (wire.encode_attitude, (4,)),
+    'body rate': (wire.encode_body_rate, (3,)),
+}
+
+
+def values_of(shapes: tuple) -> st.SearchStrategy:
+    floats = st.floats(allow_nan=False)
+    return st.tuples(*(floats if n is None else st.tuples(*[floats] * n) for n in shapes))
+
+
+@pytest.mark.parametrize('kind', list(IN_PLACE))
+@settings(max_examples=100, deadline=None)
+@given(data=st.data())
+def test_a_message_serialised_in_place_reads_as_the_encoders(kind, data):
+    """The bridge and the controller publish their per-sample messages as bytes written into
+    a template, again and again: each time they deserialise to the encoder's message of the
+    same values, nothing of the one before (the padding bytes are whatever rclpy's memory
+    held, so bytes are not compared), and rosbags reads them."""
+    encoder, shapes = IN_PLACE[kind]
+    serialized = wire.Serialized(encoder, *shapes)
+    for _ in range(3):
+        stamp_ns, values = data.draw(STAMPS_NS), data.draw(values_of(shapes))
+        msg = encoder(0.0, *values)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 10**9)
+        packed = serialized.encode(stamp_ns, *values)
+        assert deserialize_message(packed, type(msg)) == msg
+        # As a bag holds it, to eval: rosbags checks the length too.
+        read = ROSBAGS.deserialize_cdr(packed, f'{type(msg).__module__.split(".")[0]}/msg/'
+                                               f'{type(msg).__name__}')
+        assert wire.stamp_ns(read.header.stamp) == stamp_ns
+
+
+def test_sentinels_left_in_rclpys_memory_do_not_move_a_value():
+    """rclpy leaves padding bytes as its memory held them: a template serialised right after
+    another (the same sentinels, here many times over) still finds each value once."""
+    for _ in range(50):
+        for encoder, shapes in IN_PLACE.values():
+            wire.Serialized(encoder, *shapes)
+
+
+def test_a_motor_command_serialised_in_place_reads_back_as_sent():
+    packed = wire.Serialized(wire.encode_motor, 4, 4).encode(
+        1_500_000_001, [1.0, 2.0, 3.0, 4.0], [400.0, 401.0, 402.0, 403.0])
+    msg = deserialize_message(packed, JointState)
+    _, voltage, speed = wire.decode_motor(msg)
+    assert wire.stamp_ns(msg.header.stamp) == 1_500_000_001
+    assert voltage.tolist() == [1.0, 2.0, 3.0, 4.0]
+    assert speed.tolist() == [400.0, 401.0, 402.0, 403.0]
+
+
+def test_an_encoder_that_does_not_write_its_values_as_given_is_refused():
+    """A value the encoder transforms (here, scaled) cannot be found in the template: refused
+    when the serializer is built, not published wrong."""
+    def scaled(stamp: float, voltage: list, speed: list):
+        return wire.encode_motor(stamp, [2 * v for v in voltage], speed)
+    with pytest.raises(RuntimeError, match='JointState of scaled is not serialised as expected'):
+        wire.Serialized(scaled, 4, 4)
 
 
 @pytest.mark.parametrize('bad', [np.nan, np.inf, -np.inf])

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
+import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -33,6 +35,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, QuaternionStamped, Vector3Stamped, WrenchStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
@@ -206,9 +209,14 @@ def subscribe(node: Any, topic: Topic, callback: Callable[[Any], None],
 
 # --- stamps ------------------------------------------------------------------------------------
 
+def ns_of(t: float) -> int:
+    """Seconds as integer nanoseconds, the stamp :func:`to_time` gives."""
+    return int(round(t * 1e9))
+
+
 def to_time(t: float) -> Time:
     """Seconds to a ROS stamp, exact to the nanosecond."""
-    ns = int(round(t * 1e9))
+    ns = ns_of(t)
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
@@ -297,14 +305,10 @@ def _set_pose(pose: Any, position: np.ndarray, quaternion: np.ndarray) -> None:
 
 
 def encode_pose(stamp: float | Time, position: np.ndarray, quaternion: np.ndarray,
-                frame: str = WORLD, into: PoseStamped | None = None) -> PoseStamped:
-    """PoseStamped from a position (3,) and a quaternion (w, x, y, z); ``into``: a message of
-    this frame to fill again (a node publishing every step keeps one: filling one costs a third
-    of building one)."""
-    msg = into
-    if msg is None:
-        msg = PoseStamped()
-        msg.header.frame_id = frame
+                frame: str = WORLD) -> PoseStamped:
+    """PoseStamped from a position (3,) and a quaternion (w, x, y, z)."""
+    msg = PoseStamped()
+    msg.header.frame_id = frame
     msg.header.stamp = _stamp(stamp)
     _set_pose(msg.pose, position, quaternion)
     return msg
@@ -405,14 +409,11 @@ def decode_state(msg: Any, topic: Topic = TRUTH) -> tuple[float, np.ndarray]:
 MOTOR_FIELDS = ('header.stamp.sec', 'header.stamp.nanosec', 'name', 'effort', 'velocity')
 
 
-def encode_motor(stamp: float | Time, voltage: np.ndarray, rotor_speed: np.ndarray,
-                 into: JointState | None = None) -> JointState:
-    """Motor command: effort = voltage after the limiter (V), velocity = target speed (rad/s);
-    ``into``: a motor command to fill again (filling one costs a fifth of building one)."""
-    msg = into
-    if msg is None:
-        msg = JointState()
-        msg.name = list(ROTOR_NAMES)
+def encode_motor(stamp: float | Time, voltage: np.ndarray, rotor_speed: np.ndarray
+                 ) -> JointState:
+    """Motor command: effort = voltage after the limiter (V), velocity = target speed (rad/s)."""
+    msg = JointState()
+    msg.name = list(ROTOR_NAMES)
     msg.header.stamp = _stamp(stamp)
     msg.effort = np.asarray(voltage, dtype=float).tolist()
     msg.velocity = np.asarray(rotor_speed, dtype=float).tolist()
@@ -523,6 +524,108 @@ def decode_surfaces(msg: Any, topic: Topic = SURFACES) -> tuple[float, np.ndarra
         return from_time(msg.header.stamp), values[:3], values[3:]
     except AttributeError:
         raise _missing(msg, topic, SURFACES_FIELDS) from None
+
+
+# --- serialised in place: the messages of every sample --------------------------------------
+
+class Serialized:
+    """One encoder's messages serialised by writing the stamp and the floats into a template
+    that rclpy's own serializer made of the encoder's message, to be published as bytes:
+    rclpy's conversion of a message object is two thirds of a publish (``bench/mocap_udp.py``),
+    and the bridge and the 1 kHz controller publish on every sample.
+
+    ``shapes`` are the encoder's value arguments after the stamp: a count of floats, or None
+    for one float. Each float's offset is found where the encoder put it, not assumed, so a
+    reordering encoder (the wrench's axes, a quaternion's w) is followed: the template is
+    serialised twice from two sets of distinct sentinels, and a float is where both sets put
+    it. (rclpy leaves CDR's padding bytes as the memory held them, which may be an earlier
+    message's sentinels.) A value not found exactly once refuses the encoder. A message
+    deserialises to the encoder's own, in rclpy and in rosbags (``tests/test_wire.py``)."""
+
+    #: Two stamps (sec, nanosec) and the first of two sentinel runs, all exact binary values.
+    STAMPS, SENTINELS = ((0x11223344, 0x05566778), (0x22334455, 0x06677889)), (1.0, 2.0)
+
+    def __init__(self, encoder: Callable[..., Any], *shapes: int | None) -> None:
+        (data, flat, msg), (other, other_flat, _) = (
+            self._sample(encoder, shapes, stamp, first)
+            for stamp, first in zip(self.STAMPS, self.SENTINELS))
+        order = '<' if data[1] == 1 else '>'  # the CDR encapsulation: 1 is little-endian
+
+        def offset(code: str, values: tuple, others: tuple) -> int:
+            mine, theirs = struct.pack(order + code, *values), struct.pack(order + code, *others)
+            hits = [i for i in range(len(data) - len(mine) + 1)
+                    if data.startswith(mine, i) and other.startswith(theirs, i)]
+            if len(hits) != 1:
+                raise RuntimeError(f'{type(msg).__name__} of {encoder.__name__} is not '
+                                   f'serialised as expected')
+            return hits[0]
+
+        fields = sorted([(offset('iI', *self.STAMPS), 'iI', [('stamp', 0), ('stamp', 1)]),
+                         *((offset('d', (v,), (w,)), 'd', [('float', i)])
+                           for i, (v, w) in enumerate(zip(flat, other_flat)))])
+        self._struct, self._pick, self._constants = _one_struct(order, data, fields)
+        if self._struct.pack(*self._pick((*self._constants, *self.STAMPS[0], *flat))) != data:
+            raise RuntimeError(f'{type(msg).__name__} of {encoder.__name__}: its fields '
+                               f'overlap')
+
+    @staticmethod
+    def _sample(encoder: Callable[..., Any], shapes: tuple[int | None, ...],
+                stamp: tuple[int, int], first: float) -> tuple[bytes, list[float], Any]:
+        """The encoder's message of distinct sentinels from ``first`` on, serialised; the
+        sentinels in argument order, and the message."""
+        sentinels = iter(first + k / 1024 for k in range(1024))
+        args = [next(sentinels) if n is None else [next(sentinels) for _ in range(n)]
+                for n in shapes]
+        msg = encoder(0.0, *args)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
+        data = serialize_message(msg)
+        # rclpy's serializer may end a message with the alignment of an empty sequence of
+        # 8-byte values, which a publish leaves out and a strict reader (rosbags, so eval)
+        # refuses: the message is the shortest prefix that reads back as it.
+        while _reads_as(data[:-1], msg):
+            data = data[:-1]
+        return data, _flat(args), msg
+
+    def encode(self, stamp_ns: int, *values: float | Sequence[float]) -> bytes:
+        """The encoder's message of these values, stamped ``stamp_ns`` (integer ns), as bytes."""
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        return self._struct.pack(*self._pick((*self._constants, sec, nanosec, *_flat(values))))
+
+
+def _reads_as(data: bytes, msg: Any) -> bool:
+    try:
+        return deserialize_message(data, type(msg)) == msg
+    except RuntimeError:  # rclpy's RMWError: too short
+        return False
+
+
+def _one_struct(order: str, data: bytes, fields: list[tuple[int, str, list[tuple[str, int]]]]
+                ) -> tuple[struct.Struct, Callable[[tuple], tuple], tuple[bytes, ...]]:
+    """``data`` as one struct in layout order: the constant bytes between the fields (each
+    field: offset, struct code, what it holds), the stamp, the floats; the itemgetter that
+    picks its arguments out of (constants, sec, nanosec, floats), and the constants."""
+    code, constants, layout, end = order, [], [], 0
+    for at, kind, refs in [*fields, (len(data), '', [])]:
+        if at > end:
+            code += f'{at - end}s'
+            layout.append(('constant', len(constants)))
+            constants.append(data[end:at])
+        code += kind
+        layout += refs
+        end = at + struct.calcsize(order + kind)
+    first = {'constant': 0, 'stamp': len(constants), 'float': len(constants) + 2}
+    return (struct.Struct(code), operator.itemgetter(*(first[kind] + i for kind, i in layout)),
+            tuple(constants))
+
+
+def _flat(values: Sequence[float | Sequence[float]]) -> list[float]:
+    out: list[float] = []
+    for v in values:
+        if isinstance(v, float | int):
+            out.append(v)
+        else:
+            out.extend(v)
+    return out
 
 
 # --- the simulator's disturbance and clock -----------------------------------------------------

@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
-import struct
 import sys
 import time
 from collections.abc import Callable
@@ -25,12 +24,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped
 from rclpy.clock import Clock, ClockType, JumpThreshold, TimeJump
 from rclpy.duration import Duration
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
-from rclpy.serialization import serialize_message
 
 from quad_core import wire
 from quad_core.config import spec
@@ -106,41 +103,6 @@ class BridgeConfig(ConditionerConfig):
         return ConditionerConfig(**values)
 
 
-class PoseWire:
-    """PoseStamped (frame ``world``) serialised by writing the stamp and the pose into a
-    template that rclpy's own serializer made, and published as bytes: rclpy's conversion of a
-    message object cost two thirds of the UDP path's publish (measured in
-    ``bench/mocap_udp.py``). The field offsets are found in the template from sentinel values,
-    not assumed, and the bytes are rclpy's byte for byte (``tests/test_bridge_node.py``)."""
-
-    _SEC, _NSEC = 0x11223344, 0x55667788
-    #: Sentinels of position x, y, z and orientation x, y, z, w, in CDR's field order.
-    _POSE = (1.25, 2.5, 3.75, 4.125, 5.0625, 6.03125, 7.015625)
-
-    def __init__(self, frame_id: str = wire.MOCAP.frame) -> None:
-        template = PoseStamped()
-        template.header.frame_id = frame_id
-        template.header.stamp.sec, template.header.stamp.nanosec = self._SEC, self._NSEC
-        p, q = template.pose.position, template.pose.orientation
-        p.x, p.y, p.z, q.x, q.y, q.z, q.w = self._POSE
-        data = serialize_message(template)
-        order = '<' if data[1] == 1 else '>'  # the CDR encapsulation: 1 little-endian
-        stamp_at = data.find(struct.pack(f'{order}iI', self._SEC, self._NSEC))
-        pose_at = data.find(struct.pack(f'{order}7d', *self._POSE))
-        if min(stamp_at, pose_at - stamp_at - 8) < 0 or pose_at + 56 != len(data):
-            raise RuntimeError('PoseStamped is not serialised as expected')
-        # The whole message as one struct: what precedes the stamp, the stamp, the frame id
-        # (between stamp and pose, constant), the pose.
-        self._struct = struct.Struct(f'{order}{stamp_at}siI{pose_at - stamp_at - 8}s7d')
-        self._head, self._frame = data[:stamp_at], data[stamp_at + 8:pose_at]
-
-    def encode(self, stamp_ns: int, xyz: tuple, wxyz: tuple) -> bytes:
-        """The serialised PoseStamped of a stamp in integer ns, position and (w, x, y, z)."""
-        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
-        return self._struct.pack(self._head, sec, nanosec, self._frame, *xyz, wxyz[1],
-                                 wxyz[2], wxyz[3], wxyz[0])
-
-
 @dataclass
 class Track:
     """One body: its conditioner, its publisher, and what its diagnostics last reported."""
@@ -149,11 +111,13 @@ class Track:
     conditioner: PoseConditioner
     pub: Publisher
     reported: Counters = field(default_factory=Counters)
-    wire: PoseWire = field(default_factory=PoseWire)
+    #: The pose serialised in place (frame ``world``, the contract's).
+    serialized: wire.Serialized = field(
+        default_factory=lambda: wire.Serialized(wire.encode_pose, 3, 4))
 
     def publish(self, stamp_ns: int, pose: Pose) -> None:
         """``pose`` with the capture stamp ``stamp_ns``, bit for bit."""
-        self.pub.publish(self.wire.encode(stamp_ns, pose.xyz, pose.wxyz))
+        self.pub.publish(self.serialized.encode(stamp_ns, pose.xyz, pose.wxyz))
 
 
 class BridgeNode(SuiteNode):

@@ -32,6 +32,16 @@ from quad_smc.trajectory_file import ReferenceLimits
 RESTARTS = ('start_mission', 'takeoff')
 #: A scripted command this close before a step's time is due at that step, s.
 DUE_EPS_S = 1e-9
+#: An IMU sample that queued up behind others (a busy host, a stalled driver) is still answered
+#: while it is at most this much older than the newest, s; an older one only feeds the
+#: estimator, so that a controller slower than its IMU keeps its latency bounded.
+BACKLOG_S = 0.005
+
+
+def answered(t: float, newest: float) -> bool:
+    """Whether the sample at t gets a command of its own, the newest sample being at ``newest``
+    (:data:`BACKLOG_S`)."""
+    return newest - t <= BACKLOG_S + DUE_EPS_S
 
 
 @dataclass(frozen=True)
@@ -214,8 +224,8 @@ class Onboard:
         until its next step."""
         while self._due(t):
             self.command(self.commands.pop(0).command, t)
-        state = self.truth if self.estimator is None else self.estimator.state()
-        force = None if self.estimator is None else self.estimator.specific_force_z
+        state, force = ((self.truth, None) if self.estimator is None
+                        else self.estimator.estimate())
         if self._fused:  # one compiled call: the flight manager's kernel runs the law too
             active = self.flight.step(t, state, self.pose_age(t), self._ref,
                                       self.controller.fused, force)

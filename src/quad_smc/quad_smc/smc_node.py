@@ -15,9 +15,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
-from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from quad_core import wire
@@ -28,12 +26,14 @@ from quad_core.rotation import quat_from_euler
 from quad_core.scenario import load_sections
 from quad_core.types import OUTPUT_LEVELS, VehicleState
 from quad_smc.flight import STATES, FlightConfig, FlightPlan
-from quad_smc.onboard import Onboard, Step
+from quad_smc.onboard import Onboard, Step, answered
 from quad_smc.scenario import SmcScenario
 
 COMMANDS = ('arm', 'takeoff', 'start_mission', 'hold', 'land', 'disarm', 'kill')
 #: The reasons of the flight manager's failsafe transitions.
 FAILSAFES = ('pose stale', 'pose lost', 'geofence')
+#: The estimate's body rates: not estimated (the Odometry's twist.angular).
+NO_RATE = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -95,9 +95,14 @@ class SmcNode(SuiteNode):
         self._logged = 0
         self.dropped = {'pose': 0, 'imu': 0, 'truth': 0}
         self._paths = (Path(), Path())
-        #: The motor command and the reference, filled again every step.
-        self._motor: JointState | None = None
-        self._reference: PoseStamped | None = None
+        #: The messages of every step (and of the telemetry), serialised in place.
+        self._motor = wire.Serialized(wire.encode_motor, 4, 4)
+        self._reference = wire.Serialized(wire.encode_pose, 3, 4)
+        self._wrench = wire.Serialized(wire.encode_wrench, None, 3)
+        self._surfaces = wire.Serialized(wire.encode_surfaces, 3, 3)
+        self._estimate = wire.Serialized(wire.encode_odometry, 3, 4, 3, 3)
+        self._attitude = wire.Serialized(wire.encode_attitude, 4)
+        self._body_rate = wire.Serialized(wire.encode_body_rate, 3)
         self._interfaces()
 
     def _interfaces(self) -> None:
@@ -158,21 +163,30 @@ class SmcNode(SuiteNode):
         self.onboard.on_pose(stamp, position, quaternion)
 
     def _on_imu(self, msg: Any) -> None:
-        t = self._take_imu(msg)
-        if t is None or self.cfg.trigger != 'sample':
+        first = self._read_imu(msg)
+        if first is None:
             return
-        # Behind (real time on a busy machine): fold the queued samples in and answer the
-        # latest once, instead of computing stale commands one by one. Then apply every pose
-        # already delivered: the simulator sends a step's pose before its IMU sample, and this
-        # keeps that order whichever ready subscription the executor would serve first.
-        for queued, _ in take_all(self._imu_sub):
-            t = self._take_imu(queued) or t
-        for pose, _ in take_all(self._pose_sub):
-            self._on_pose(pose)
-        self._control(t)
+        if self.cfg.trigger != 'sample':
+            return self.onboard.on_imu(*first)
+        # Behind (real time on a busy machine): the samples that queued up are answered one
+        # by one, in order, as the headless runner answers them; one more than BACKLOG_S older
+        # than the newest only feeds the estimator, so that a node slower than its IMU keeps
+        # its latency bounded. Apply every pose already delivered after the first: the
+        # simulator sends a step's pose before its IMU sample, and this keeps that order
+        # whichever ready subscription the executor would serve first.
+        queued = (self._read_imu(queued) for queued, _ in take_all(self._imu_sub))
+        samples = [first, *(sample for sample in queued if sample is not None)]
+        newest = samples[-1][0]
+        for i, (t, gyro, accel) in enumerate(samples):
+            self.onboard.on_imu(t, gyro, accel)
+            if i == 0:
+                for pose, _ in take_all(self._pose_sub):
+                    self._on_pose(pose)
+            if answered(t, newest):
+                self._control(t)
 
-    def _take_imu(self, msg: Any) -> float | None:
-        """Feed one IMU sample to the estimator; its time, or None if it was not used."""
+    def _read_imu(self, msg: Any) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """One IMU sample (t, gyro, accel), or None if it is not used (counted, logged)."""
         try:
             t, gyro, accel = wire.decode_imu(msg, self.inputs['imu'])
         except wire.WireError as exc:
@@ -188,8 +202,7 @@ class SmcNode(SuiteNode):
                 self._on_truth(truth)
             if not self._initialized:
                 return None
-        self.onboard.on_imu(t, gyro, accel)
-        return t
+        return t, gyro, accel
 
     def _on_truth(self, msg: Any) -> None:
         try:
@@ -223,16 +236,14 @@ class SmcNode(SuiteNode):
     def _control(self, t: float) -> None:
         step = self.onboard.step(t)
         cmd, ref = step.command[0], step.reference[0]
-        stamp = wire.to_time(t)
-        # One message each, filled again every step (published at once, so never shared).
-        self._motor = wire.encode_motor(stamp, cmd['voltage'], cmd['rotor_speed'],
-                                        into=self._motor)
-        self.pub_motor.publish(self._motor)
+        # Serialised in place: these two go out on every sample.
+        stamp_ns = wire.ns_of(t)
+        self.pub_motor.publish(self._motor.encode(stamp_ns, cmd['voltage'].tolist(),
+                                                  cmd['rotor_speed'].tolist()))
         if step.active[0]:
             yaw_q = quat_from_euler(0.0, 0.0, float(ref['yaw']))
-            self._reference = wire.encode_pose(stamp, ref['position'], yaw_q,
-                                               into=self._reference)
-            self.pub_reference.publish(self._reference)
+            self.pub_reference.publish(self._reference.encode(
+                stamp_ns, ref['position'].tolist(), yaw_q))
         self._steps += 1
         if self._steps % self.cfg.telemetry_every == 0 and step.active[0]:
             self._publish_telemetry(step)
@@ -256,20 +267,22 @@ class SmcNode(SuiteNode):
         self._logged = len(events)
 
     def _publish_telemetry(self, step: Step) -> None:
-        t, cmd, stamp = step.t, step.command[0], wire.to_time(step.t)
-        self.pub_wrench.publish(wire.encode_wrench(stamp, cmd['thrust'], cmd['torque']))
-        self.pub_surfaces.publish(wire.encode_surfaces(stamp, cmd['position_surface'],
-                                                       cmd['attitude_surface']))
+        t, cmd, ns = step.t, step.command[0], wire.ns_of(step.t)
+        self.pub_wrench.publish(self._wrench.encode(ns, float(cmd['thrust']),
+                                                    cmd['torque'].tolist()))
+        self.pub_surfaces.publish(self._surfaces.encode(ns, cmd['position_surface'].tolist(),
+                                                        cmd['attitude_surface'].tolist()))
         state = step.state
-        attitude = quat_from_euler(*(float(v) for v in state.euler[0]))
-        self.pub_estimate.publish(wire.encode_odometry(stamp, state.position[0], attitude,
-                                                       state.velocity[0], np.zeros(3)))
+        position = state.position[0].tolist()
+        attitude = quat_from_euler(*state.euler[0].tolist())
+        self.pub_estimate.publish(self._estimate.encode(ns, position, attitude,
+                                                        state.velocity[0].tolist(), NO_RATE))
         ref = step.reference[0]
         yaw_q = quat_from_euler(0.0, 0.0, float(ref['yaw']))
-        setpoint = quat_from_euler(*(float(v) for v in cmd['attitude_setpoint']))
-        self.pub_attitude.publish(wire.encode_attitude(stamp, setpoint))
+        setpoint = quat_from_euler(*cmd['attitude_setpoint'].tolist())
+        self.pub_attitude.publish(self._attitude.encode(ns, setpoint))
         if self.pub_body_rate is not None:  # the attitude stage's (p, q, r), FLU
-            self.pub_body_rate.publish(wire.encode_body_rate(stamp, cmd['body_rate']))
+            self.pub_body_rate.publish(self._body_rate.encode(ns, cmd['body_rate'].tolist()))
         self._grow_paths(t, ref['position'], state.position[0], yaw_q, attitude)
 
     def _grow_paths(self, t: float, desired: np.ndarray, actual: np.ndarray, yaw_q: tuple,

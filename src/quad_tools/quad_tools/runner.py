@@ -32,7 +32,7 @@ from quad_sim.disturbance import schedule
 from quad_sim.plant import ROTOR, Plant
 from quad_sim.sensors import TIME_EPS, MocapSample, SensorSuite
 from quad_smc.flight import Transition
-from quad_smc.onboard import Law, Onboard, Step, build_law
+from quad_smc.onboard import Law, Onboard, Step, answered, build_law
 from quad_smc.trajectory import Trajectory
 from quad_tools import compiled_loop
 from quad_tools.metrics import BatchMetrics
@@ -161,8 +161,9 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
 
     Each vehicle flies the onboard stack (:class:`quad_smc.onboard.Onboard`): with ideal
     sensing on the true state at every control step; with realistic sensing on its estimate,
-    the controller running once per delivered IMU sample at that sample's stamp (folding the
-    samples a stall delivers together), as ``smc_node`` does with ``trigger: sample``. The
+    the controller answering each delivered IMU sample at that sample's stamp (those a stall
+    delivers together one after the other, but for those more than ``BACKLOG_S`` older than the
+    newest), as ``smc_node`` does with ``trigger: sample``. The
     motors hold the last command in between. Metrics and the recording are of the true state
     at the control steps. ``sensor_rows`` (rows, batch size) replays the sensor noise those
     rows had in a batch. ``link`` carries each mocap frame to the estimator (default: as it
@@ -237,16 +238,28 @@ def simulate(setup: Setup, airframes: Sequence[Airframe], record: bool = False,
 
 def _sensed(onboard: Onboard, sensors: SensorSuite, t: float, x: np.ndarray,
             link: Link | None) -> Step | None:
-    """Feed the samples delivered at t to the estimator, IMU first as the node does; the step
-    at the newest IMU stamp if any arrived."""
+    """The IMU samples delivered at t in order, as the node takes them: each to the estimator,
+    the poses delivered with them after the first, and a step at each sample's stamp within
+    ``BACKLOG_S`` of the newest. The newest sample's step, if any arrived."""
     readings = sensors.step(t, x)
-    for s in readings.imu:
+    step = None
+    for i, s in enumerate(readings.imu):
         onboard.on_imu(s.t, s.gyro, s.accel)
-    for frame in readings.mocap:
+        if i == 0:
+            _poses(onboard, readings.mocap, link)
+        if answered(s.t, readings.imu[-1].t):
+            step = onboard.step(s.t)
+    if not readings.imu:
+        _poses(onboard, readings.mocap, link)
+    return step
+
+
+def _poses(onboard: Onboard, frames: Sequence[MocapSample], link: Link | None) -> None:
+    """The mocap frames delivered, to the estimator (through ``link`` if given)."""
+    for frame in frames:
         if link is not None and (frame := link(frame)) is None:
             continue
         onboard.on_pose(frame.stamp, frame.position, frame.quaternion, frame.valid)
-    return onboard.step(readings.imu[-1].t) if readings.imu else None
 
 
 class _Recorder:
