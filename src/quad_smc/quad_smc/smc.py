@@ -66,6 +66,7 @@ MEMORY = np.dtype([
     ('theta_d', F8), ('phi_d', F8),  # its inputs, held since t
     ('integral', F8, 6),  # the super-twisting w per channel
     ('surface', F8, 6),  # s per channel at t: what w integrates until the next call
+    ('phi_dt', F8), ('phi', F8, 4),  # the command filter's last dt > 0 (0: none) and Φ(dt)
 ])
 
 
@@ -213,14 +214,27 @@ def _attitude_channel(p, mem, ch: int, e: float, de: float, accel_d: float, rate
 
 
 @njit(cache=True)
+def filter_transition(p, mem, dt: float) -> tuple:
+    """Φ(dt) of the command filter, computed again only when dt changes: at a steady rate,
+    once (an exponential and a rotation, the dearest part of the step otherwise). A step
+    that advances nothing (dt = 0) leaves the memory as it is."""
+    if dt <= 0.0:
+        return differentiator.transition(p.filter_frequency, p.filter_damping, 0.0)
+    if dt != mem.phi_dt:
+        mem.phi[0], mem.phi[1], mem.phi[2], mem.phi[3] = differentiator.transition(
+            p.filter_frequency, p.filter_damping, dt)
+        mem.phi_dt = dt
+    return mem.phi[0], mem.phi[1], mem.phi[2], mem.phi[3]
+
+
+@njit(cache=True)
 def control_step(p, rotors, t: float, pos, vel, euler, rates, ref, mem, out,
-                 dt0: float, phi0: tuple, active: bool) -> None:
+                 active: bool) -> None:
     """One vehicle at time t through the five stages into its COMMAND record ``out``.
 
     An inactive vehicle (motors off by the flight manager) or a non-finite state stops the
     motors and leaves the memory untouched, so one bad sample does not poison the commands
-    that follow it. ``phi0`` is Φ(``dt0``), shared by the vehicles of a batch whose step is
-    ``dt0``.
+    that follow it.
     """
     if not (active and finite_state(pos, vel, euler, rates)):
         motors_off(out)
@@ -229,8 +243,7 @@ def control_step(p, rotors, t: float, pos, vel, euler, rates, ref, mem, out,
     if not mem.started:
         mem.integral[:] = 0.0
         mem.surface[:] = 0.0
-    phi = phi0 if dt == dt0 else differentiator.transition(p.filter_frequency,
-                                                           p.filter_damping, dt)
+    phi = filter_transition(p, mem, dt)
     forces = position_smc(p, mem, pos, vel, ref, dt)
     sp = converter(p, forces.force, euler[2], ref.yaw)
     att = attitude_smc(p, mem, euler, rates, sp, ref, dt, restart, phi)
@@ -253,8 +266,7 @@ def fly_vehicle(fp, fmem, table, rows, t: float, pos, vel, euler, rates, pose_ag
     ``out``; whether its motors run (the compiled headless loop, quad_tools.compiled_loop)."""
     active = vehicle_step(fp, fmem, table, rows, t, pos, vel, euler, rates, pose_age, ref, log)
     # No Φ shared with other vehicles: control_step computes it for the step that passed.
-    control_step(p, rotors, t, pos, vel, euler, rates, ref, mem, out, -1.0,
-                 (0.0, 0.0, 0.0, 0.0), active)
+    control_step(p, rotors, t, pos, vel, euler, rates, ref, mem, out, active)
     commanded(fmem, out.thrust, active)
     return active
 
@@ -262,26 +274,22 @@ def fly_vehicle(fp, fmem, table, rows, t: float, pos, vel, euler, rates, pose_ag
 def _control_batch(p, rotors, t: float, pos, vel, euler, rates, ref, active, mem, out) -> None:
     """Every vehicle of a batch on its reference; inactive ones (motors off by the flight
     manager) keep their memory."""
-    dt0, _ = control_dt(mem[0].t, mem[0].started, t, p[0].max_step)
-    phi0 = differentiator.transition(p[0].filter_frequency, p[0].filter_damping, dt0)
     for i in prange(pos.shape[0]):  # records are taken inside: numba's parfors copy them wrongly
         control_step(p[0], rotors[0], t, pos[i], vel[i], euler[i], rates[i], ref[i], mem[i],
-                     out[i], dt0, phi0, active[i])
+                     out[i], active[i])
 
 
 def _fly_batch(fp, fmem, table, rows, t: float, pos, vel, euler, rates, pose_age, ref, active,
                log, p, rotors, mem, out) -> int:
     """The flight manager's step (quad_smc.flight.vehicle_step) and then the law, for every
     vehicle, in one call; how many changes of flight state were logged."""
-    dt0, _ = control_dt(mem[0].t, mem[0].started, t, p[0].max_step)
-    phi0 = differentiator.transition(p[0].filter_frequency, p[0].filter_damping, dt0)
     count = 0
     for i in prange(pos.shape[0]):
         active[i] = vehicle_step(fp[0], fmem[i], table, rows, t, pos[i], vel[i], euler[i],
                                  rates[i], pose_age[i], ref[i], log[i])
         count += changes(log[i])
         control_step(p[0], rotors[0], t, pos[i], vel[i], euler[i], rates[i], ref[i], mem[i],
-                     out[i], dt0, phi0, active[i])
+                     out[i], active[i])
         commanded(fmem[i], out[i].thrust, active[i])
     return count
 

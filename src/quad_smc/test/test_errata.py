@@ -75,7 +75,7 @@ def control_step(c, t: float, pos, vel, euler, rates, ref, mem) -> np.ndarray:
     out = np.empty(1, COMMAND)
     smc.control_step(c, rotors(), t, *(np.asarray(v, dtype=float) for v in (pos, vel, euler,
                                                                             rates)),
-                     ref, mem, out[0], -1.0, (1.0, 0.0, 0.0, 1.0), True)
+                     ref, mem, out[0], True)
     return out[0]
 
 

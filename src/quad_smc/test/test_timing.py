@@ -16,6 +16,7 @@ from quad_core.jit import control_dt
 from quad_core.types import ReferenceSample, VehicleState
 from quad_smc.controller import build_smc
 from quad_smc.controllers import load_controller
+from quad_smc.differentiator import transition
 from quad_smc.gains import Uncertainty
 from quad_smc.pid import build_pid
 
@@ -151,3 +152,20 @@ def test_an_inactive_vehicle_keeps_its_memory_and_gets_its_motors_off():
     # A restart starts the filters afresh at the next step.
     ctrl.restart(np.array([True, False]))
     assert not ctrl.memory['started'][0] and ctrl.memory['started'][1]
+
+
+def test_the_command_filter_uses_the_transition_of_the_step_that_passed():
+    """Φ(dt) is kept between calls and computed again when dt changes: a jittery sequence of
+    steps gives, call by call, the commands of a controller made to compute it every time,
+    and the Φ kept is the last step's."""
+    kept, fresh = smc_controller('sat'), smc_controller('sat')
+    wn, zeta = (float(kept.params[0][k]) for k in ('filter_frequency', 'filter_damping'))
+    stamps = (0.0, 0.002, 0.004, 0.0065, 0.0085, 0.0105, 0.011, 0.013)
+    for before, t in zip((None, *stamps), stamps):
+        fresh.memory['phi_dt'] = 0.0  # none kept: computed for this step
+        got = kept.update(t, state(1.0 + t), REF, ON).copy()
+        want = fresh.update(t, state(1.0 + t), REF, ON).copy()
+        np.testing.assert_array_equal(structured_to_unstructured(got),
+                                      structured_to_unstructured(want))
+        if before is not None:
+            assert tuple(kept.memory['phi'][0]) == transition(wn, zeta, t - before)
