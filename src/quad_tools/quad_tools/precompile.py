@@ -16,19 +16,26 @@ call is compiled (or, when already cached, loaded):
   Nexus file read for replay.
 
 It ends with ``numba: N kernels compiled, M loaded from the cache``; a second run compiles 0.
+``--fresh`` first removes every cached kernel of the suite (``./quad`` passes it when a kernel
+file changed): numba checks a cached kernel against its own file alone, so one that calls or
+inlines a kernel of another file would keep that kernel's old code.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import sys
 import tempfile
 import time
+import types
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+from numba.core.caching import CacheImpl
+from numba.core.registry import CPUDispatcher
 
 from quad_core import config
 from quad_core.nodes import jit_summary
@@ -108,8 +115,37 @@ def bridge() -> None:
         sources.read(path)
 
 
-def main() -> int:
+def forget(modules: list[types.ModuleType]) -> int:
+    """Remove numba's cached kernels of these modules, wherever numba keeps them (beside the
+    source or under ``NUMBA_CACHE_DIR``); how many cache files went."""
+    removed = 0
+    for module in modules:
+        source = module.__file__
+        # numba's own choice of place, in its order (a private list of the pinned numba).
+        place = next(found.get_cache_path() for locator in CacheImpl._locator_classes
+                     if (found := locator.from_function(forget, source)) is not None)
+        for cached in Path(place).glob(f'{Path(source).stem}.*.nb[ic]'):
+            cached.unlink()
+            removed += 1
+    return removed
+
+
+def suite_modules() -> list[types.ModuleType]:
+    """The suite's modules imported so far that hold or call kernels (this module imports
+    every one); a kernel built at run time lives in a module that imports others."""
+    return [m for name, m in sorted(sys.modules.items())
+            if name.split('.')[0].startswith('quad_') and getattr(m, '__file__', None)
+            and any(isinstance(v, CPUDispatcher) for v in vars(m).values())]
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--fresh', action='store_true',
+                        help="first remove every cached kernel of the suite's modules")
+    args = parser.parse_args(argv)
     start = time.monotonic()
+    if args.fresh:
+        print(f'precompile: {forget(suite_modules())} cached files removed', file=sys.stderr)
     with warnings.catch_warnings():
         warnings.simplefilter('ignore')  # gain-check warnings of presets on other scenarios
         for name, sc in scenarios():
@@ -122,4 +158,4 @@ def main() -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    sys.exit(main(sys.argv[1:]))
