@@ -9,6 +9,14 @@ from collections.abc import Callable
 import numpy as np
 from numba import njit
 
+#: A small kernel of a hot loop, inlined by numba into each caller (before LLVM sees it), where a
+#: plain call between kernels passes every array as its fields and every tuple through memory:
+#: inlined, the plant's chain (advance → RK4 → derivative) ran 1.8x and the flight manager and
+#: SMC 2.7x as fast in the Monte Carlo batch. Not for a kernel called
+#: straight from a prange loop with records (control_step, vehicle_step, fly_vehicle, track):
+#: numba's parfor analysis fails on them inlined.
+inlined = njit(cache=True, inline='always')
+
 
 def serial_and_parallel(func: Callable, name: str | None = None,
                         **bound: Callable) -> tuple[Callable, Callable]:
@@ -31,7 +39,7 @@ def serial_and_parallel(func: Callable, name: str | None = None,
     return builds[0], builds[1]
 
 
-@njit(cache=True)
+@inlined
 def finite_state(pos: np.ndarray, vel: np.ndarray, euler: np.ndarray, rates: np.ndarray) -> bool:
     """Whether one vehicle's state (four 3-vectors) is finite: a controller commands 0 V
     otherwise, so no NaN reaches a motor."""
@@ -42,7 +50,7 @@ def finite_state(pos: np.ndarray, vel: np.ndarray, euler: np.ndarray, rates: np.
     return True
 
 
-@njit(cache=True)
+@inlined
 def control_dt(last_t: float, started: bool, t: float, max_step: float) -> tuple:
     """How far a controller's filters and integrators advance at a call at time t, and
     whether they restart; ``last_t`` is the time of the previous call.
@@ -63,7 +71,7 @@ def control_dt(last_t: float, started: bool, t: float, max_step: float) -> tuple
     return dt, False
 
 
-@njit(cache=True)
+@inlined
 def motors_off(out) -> None:
     """One :data:`quad_core.types.COMMAND` record with the motors stopped: 0 V and 0 rad/s,
     every other field NaN (no stage ran)."""

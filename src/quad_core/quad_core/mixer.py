@@ -13,7 +13,8 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+
+from quad_core.jit import inlined
 
 #: Condition number above which a layout is rejected as singular.
 MAX_CONDITION = 1e8
@@ -85,7 +86,7 @@ def rotor_params(mixer: np.ndarray, propulsion) -> np.ndarray:
     return p
 
 
-@njit(cache=True)
+@inlined
 def allocation(p, thrust: float, torque: tuple) -> Allocation:
     """The signal distributor, the inverse of eq. (2): (F, τ1, τ2, τ3) to the rotor lifts and
     the speeds f = k_f ω² asks for (Section 3). A lift that is negative or not finite cannot be
@@ -100,12 +101,12 @@ def allocation(p, thrust: float, torque: tuple) -> Allocation:
                              _speed(lift[3], kf)))
 
 
-@njit(cache=True)
+@inlined
 def _speed(lift: float, kf: float) -> float:
     return math.sqrt(lift / kf) if lift > 0.0 else 0.0
 
 
-@njit(cache=True)
+@inlined
 def limiter(p, rotor_speed: tuple) -> Motors:
     """The voltage limiter: the steady rotor speed is KV·V (Section 3), so each motor gets
     ω/KV clamped to [0, V_max]; no NaN reaches a motor."""
@@ -114,12 +115,12 @@ def limiter(p, rotor_speed: tuple) -> Motors:
     return Motors(v, (v[0] * p.kv, v[1] * p.kv, v[2] * p.kv, v[3] * p.kv))
 
 
-@njit(cache=True)
+@inlined
 def _volts(speed: float, p) -> float:
     return min(speed / p.kv, p.voltage_max) if speed > 0.0 else 0.0
 
 
-@njit(cache=True)
+@inlined
 def write_rotors(out, rotors: Allocation, motors: Motors) -> None:
     """The allocation's and the limiter's outputs into a COMMAND record."""
     for i in range(4):

@@ -11,6 +11,8 @@ import math
 
 from numba import njit, vectorize
 
+from quad_core.jit import inlined
+
 
 @vectorize(['float64(float64)'], cache=True)
 def wrap_angle(angle: float) -> float:
@@ -28,7 +30,7 @@ def quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple:
             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
-@njit(cache=True)
+@inlined
 def euler_from_quat(w: float, x: float, y: float, z: float) -> tuple:
     """(roll, pitch, yaw) of a unit quaternion, Z-Y-X; pitch in [−π/2, π/2]."""
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
@@ -37,7 +39,7 @@ def euler_from_quat(w: float, x: float, y: float, z: float) -> tuple:
     return roll, pitch, yaw
 
 
-@njit(cache=True)
+@inlined
 def euler_rates_from_body(roll: float, pitch: float, p: float, q: float, r: float) -> tuple:
     """Euler rates (φ̇, θ̇, ψ̇) from body rates (p, q, r): the inverse of W(φ, θ) (errata 10)."""
     sr, cr = math.sin(roll), math.cos(roll)
@@ -45,7 +47,7 @@ def euler_rates_from_body(roll: float, pitch: float, p: float, q: float, r: floa
     return (p + sr * tp * q + cr * tp * r, cr * q - sr * r, (sr * q + cr * r) / cp)
 
 
-@njit(cache=True)
+@inlined
 def body_rates_from_euler(roll: float, pitch: float, droll: float, dpitch: float,
                           dyaw: float) -> tuple:
     """Body rates (p, q, r) from Euler rates: W(φ, θ)·(φ̇, θ̇, ψ̇)."""

@@ -12,6 +12,7 @@ import numpy as np
 from numba import njit
 
 from quad_core.config import spec
+from quad_core.jit import inlined
 
 AXES = {'x': 0, 'y': 1, 'z': 2}
 PULSE, CONSTANT, SAMPLED = 0.0, 1.0, 2.0
@@ -144,7 +145,7 @@ def _sampled(sched: np.ndarray, k: int, t: float, axis: int) -> float:
     return (1.0 - w) * sched[k + 1 + j, FORCE + axis] + w * sched[k + 2 + j, FORCE + axis]
 
 
-@njit(cache=True)
+@inlined
 def force_at(sched: np.ndarray, t: float) -> tuple:
     """Total external force (N) in the world frame at time t."""
     fx = fy = fz = 0.0

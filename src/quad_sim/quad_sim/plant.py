@@ -18,10 +18,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
 from quad_core.config import spec
-from quad_core.jit import serial_and_parallel
+from quad_core.jit import inlined, serial_and_parallel
 from quad_core.rotation import euler_from_quat, euler_rates_from_body, quat_from_euler
 from quad_core.types import VehicleState
 from quad_sim import params as prm
@@ -33,7 +33,7 @@ STATE_SIZE = 17
 POS, VEL, ATT, RATE, ROTOR = 0, 3, 6, 10, 13
 
 
-@njit(cache=True)
+@inlined
 def rotor_wrench(x: np.ndarray, p: np.ndarray) -> tuple:
     """(F, τ1, τ2, τ3) of eq. (2) from the rotor speeds in state x."""
     f0 = f1 = f2 = f3 = 0.0
@@ -46,7 +46,7 @@ def rotor_wrench(x: np.ndarray, p: np.ndarray) -> tuple:
     return f0, f1, f2, f3
 
 
-@njit(cache=True)
+@inlined
 def _translation(dx: np.ndarray, x: np.ndarray, p: np.ndarray, thrust: float, zb: tuple,
                  ext: tuple) -> None:
     """Eq. (1a)–(1c): thrust along body z, linear drag k_i, gravity, external force."""
@@ -56,7 +56,7 @@ def _translation(dx: np.ndarray, x: np.ndarray, p: np.ndarray, thrust: float, zb
     dx[VEL + 2] -= p[prm.GRAVITY]
 
 
-@njit(cache=True)
+@inlined
 def _rigid_body(dx: np.ndarray, x: np.ndarray, p: np.ndarray, wrench: tuple,
                 ext: tuple) -> None:
     """Quaternion kinematics and I ω̇ = τ − ω × I ω in the body frame."""
@@ -75,7 +75,7 @@ def _rigid_body(dx: np.ndarray, x: np.ndarray, p: np.ndarray, wrench: tuple,
     dx[RATE + 2] = (wrench[3] - (iy - ix) * wx * wy) / iz
 
 
-@njit(cache=True)
+@inlined
 def _paper(dx: np.ndarray, x: np.ndarray, p: np.ndarray, wrench: tuple, ext: tuple) -> None:
     """Eq. (1) exactly: Euler angles driven as if they were body rates (near hover)."""
     phi, theta, psi = x[ATT], x[ATT + 1], x[ATT + 2]
@@ -92,7 +92,7 @@ def _paper(dx: np.ndarray, x: np.ndarray, p: np.ndarray, wrench: tuple, ext: tup
     dx[RATE + 2] = (wrench[3] + (ix - iy) * dphi * dtheta) / iz  # eq. (1f)
 
 
-@njit(cache=True)
+@inlined
 def derivative(dx: np.ndarray, x: np.ndarray, voltage: np.ndarray, p: np.ndarray,
                sched: np.ndarray, t: float, model: int) -> None:
     """ẋ of one vehicle: rigid body or eq. (1), plus the motor lag."""
@@ -107,7 +107,7 @@ def derivative(dx: np.ndarray, x: np.ndarray, voltage: np.ndarray, p: np.ndarray
         dx[ROTOR + i] = (target - x[ROTOR + i]) / p[prm.TAU]
 
 
-@njit(cache=True)
+@inlined
 def rk4_step(x: np.ndarray, voltage: np.ndarray, p: np.ndarray, sched: np.ndarray, t: float,
              dt: float, model: int, k: np.ndarray) -> None:
     """One classic RK4 step of one vehicle, in place, with the voltage held (zero-order hold).
@@ -133,7 +133,7 @@ def rk4_step(x: np.ndarray, voltage: np.ndarray, p: np.ndarray, sched: np.ndarra
             x[j] /= norm
 
 
-@njit(cache=True)
+@inlined
 def ground_contact(x: np.ndarray, model: int, impulse: np.ndarray, landing: bool) -> None:
     """Rest on z = 0: the landing gear stops the vehicle, levels it and keeps its yaw. When
     ``landing`` (it comes from the air), the velocity it takes away is added to ``impulse``
@@ -152,7 +152,7 @@ def ground_contact(x: np.ndarray, model: int, impulse: np.ndarray, landing: bool
         x[ATT] = x[ATT + 1] = 0.0
 
 
-@njit(cache=True)
+@inlined
 def advance_vehicle(x: np.ndarray, voltage: np.ndarray, p: np.ndarray, sched: np.ndarray,
                     t: float, dt: float, steps: int, model: int, ground: bool,
                     impulse: np.ndarray, scratch: np.ndarray) -> None:
@@ -178,7 +178,7 @@ _advance_serial, _advance_parallel = serial_and_parallel(_advance)
 PARALLEL_FROM = 64
 
 
-@njit(cache=True)
+@inlined
 def observe_vehicle(x: np.ndarray, model: int, pos: np.ndarray, vel: np.ndarray,
                     euler: np.ndarray, rates: np.ndarray) -> None:
     """One vehicle's true state as a controller sees it, into four 3-vectors."""

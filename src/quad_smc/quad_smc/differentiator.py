@@ -21,6 +21,8 @@ from typing import NamedTuple
 
 from numba import njit
 
+from quad_core.jit import inlined
+
 
 @njit(cache=True)
 def transition(natural_frequency_rad_s: float, damping: float, dt_s: float) -> tuple:
@@ -57,14 +59,14 @@ class Filtered(NamedTuple):
     acceleration: float
 
 
-@njit(cache=True)
+@inlined
 def advance(phi: tuple, value: float, rate: float, held: float) -> tuple:
     """(θ_c, θ̇_c) after dt with θ_d = ``held`` over it; Φ = :func:`transition` (dt)."""
     e0, e1 = value - held, rate
     return held + phi[0] * e0 + phi[1] * e1, phi[2] * e0 + phi[3] * e1
 
 
-@njit(cache=True)
+@inlined
 def output(natural_frequency_rad_s: float, damping: float, value: float, rate: float,
            target: float) -> Filtered:
     """θ_c, θ̇_c and θ̈_c = ω_n² (θ_d − θ_c) − 2ζω_n θ̇_c with the new target θ_d."""

@@ -31,7 +31,7 @@ import numpy as np
 from numba import njit, prange
 
 from quad_core.config import spec
-from quad_core.jit import serial_and_parallel
+from quad_core.jit import inlined, serial_and_parallel
 from quad_core.rotation import wrap_angle
 from quad_core.types import FLIGHT_STATES, REFERENCE, VehicleState
 from quad_smc.trajectory import Trajectory
@@ -193,7 +193,7 @@ class Transition(NamedTuple):
 
 # --- the per-step kernel --------------------------------------------------------------------------
 
-@njit(cache=True)
+@inlined
 def _held(since: float, holds: bool, t: float) -> float:
     """Since when a condition holds continuously, given whether it holds at t (inf: not)."""
     if not holds:
@@ -201,7 +201,7 @@ def _held(since: float, holds: bool, t: float) -> float:
     return min(since, t)
 
 
-@njit(cache=True)
+@inlined
 def land_detector(p, m, t: float, vel, rates, pose_age: float) -> int:
     """The land detector's stage at t (a code of :data:`LAND_STAGES`), from the estimated
     velocity, the Euler rates and the thrust last commanded, each stage's condition held for
@@ -232,7 +232,7 @@ def land_detector(p, m, t: float, vel, rates, pose_age: float) -> int:
     return m.land_stage
 
 
-@njit(cache=True)
+@inlined
 def _go(m, state: int, t: float, pos, yaw: float) -> None:
     m.state, m.since, m.yaw = state, t, yaw
     m.land_stage, m.contact_since, m.low_since = IN_AIR, math.inf, math.inf
@@ -240,7 +240,7 @@ def _go(m, state: int, t: float, pos, yaw: float) -> None:
         m.anchor[a] = pos[a]
 
 
-@njit(cache=True)
+@inlined
 def failsafe(p, m, t: float, pos, yaw: float, pose_age: float) -> int:
     """Stale pose → hold, then land; out of the geofence → land. The reason code, 0 if none."""
     state = m.state
@@ -261,7 +261,7 @@ def failsafe(p, m, t: float, pos, yaw: float, pose_age: float) -> int:
     return 0
 
 
-@njit(cache=True)
+@inlined
 def _hold(ref, position, yaw: float) -> None:
     for a in range(3):
         ref.position[a] = position[a]
@@ -269,7 +269,7 @@ def _hold(ref, position, yaw: float) -> None:
     ref.yaw, ref.yaw_rate, ref.yaw_acceleration = yaw, 0.0, 0.0
 
 
-@njit(cache=True)
+@inlined
 def _takeoff(p, m, elapsed: float, ref) -> None:
     """Minimum-jerk climb from the anchor to the takeoff altitude."""
     tau = min(max(elapsed / p.takeoff_duration, 0.0), 1.0)
@@ -281,7 +281,7 @@ def _takeoff(p, m, elapsed: float, ref) -> None:
         / p.takeoff_duration**2
 
 
-@njit(cache=True)
+@inlined
 def _landing(p, m, elapsed: float, ref) -> None:
     """Descend from the anchor at the landing speed to the crawl altitude, then at the crawl
     speed, on below the ground with no floor (as PX4 keeps its land speed set): the ground
@@ -381,7 +381,7 @@ PARALLEL_FROM = 64
 
 # --- the mission ---------------------------------------------------------------------------------
 
-@njit(cache=True)
+@inlined
 def _copy(a, r) -> None:
     for k in range(3):
         r.position[k], r.velocity[k], r.acceleration[k] = (a.position[k], a.velocity[k],
@@ -389,7 +389,7 @@ def _copy(a, r) -> None:
     r.yaw, r.yaw_rate, r.yaw_acceleration = a.yaw, a.yaw_rate, a.yaw_acceleration
 
 
-@njit(cache=True)
+@inlined
 def _between(table, i: int, s: float, h: float, on_grid: float, out, k: int) -> None:
     """``out[k]`` = the record at s ∈ [0, 1) of the way from ``table[i]`` to ``table[i + 1]``,
     h apart: on the grid (within ``on_grid`` s) the record itself; between, cubic Hermite

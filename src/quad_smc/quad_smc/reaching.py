@@ -8,20 +8,20 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from quad_core.jit import inlined
 
 SIGN, SAT, TANH, PROPORTIONAL, SUPER_TWISTING = range(5)
 LAWS = {'sign': SIGN, 'sat': SAT, 'tanh': TANH, 'proportional': PROPORTIONAL,
         'super_twisting': SUPER_TWISTING}
 
 
-@njit(cache=True)
+@inlined
 def sign(s: float) -> float:
     """sign(s), with sign(0) = 0."""
     return (s > 0.0) - (s < 0.0)
 
 
-@njit(cache=True)
+@inlined
 def switching_term(s: float, beta: float, law: int, shape: float, integral: float) -> float:
     """The term u_sw with F = F̂ − u_sw, eq. (11).
 

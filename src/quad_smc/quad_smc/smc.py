@@ -28,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from quad_core.jit import control_dt, finite_state, motors_off, serial_and_parallel
+from quad_core.jit import control_dt, finite_state, inlined, motors_off, serial_and_parallel
 from quad_core.mixer import allocation, limiter, write_rotors
 from quad_core.rotation import body_rates_from_euler, wrap_angle
 from quad_smc import differentiator
@@ -95,20 +95,20 @@ class AttitudeOut(NamedTuple):
     surface: tuple
 
 
-@njit(cache=True)
+@inlined
 def sliding_surface(e: float, de: float, lam: float) -> float:
     """Eq. (7): s = ė + λ e."""
     return de + lam * e
 
 
-@njit(cache=True)
+@inlined
 def nominal_force(p, axis: int, accel_d: float, de: float, vel: float) -> float:
     """Eq. (9a)–(9c): F̂ = m̂ (ẍ_d − λ ė) + k̂ ẋ, with g added on z."""
     g = p.gravity if axis == Z else 0.0  # x: eq. (9a), y: eq. (9b), z: eq. (9c)
     return p.mass * (g + accel_d - p.lam[axis] * de) + p.drag[axis] * vel
 
 
-@njit(cache=True)
+@inlined
 def nominal_torque(p, channel: int, accel_d: float, de: float, rates) -> float:
     """Eq. (10a)–(10c) for channel THETA (τ1), PHI (τ2) or PSI (τ3); rates are (φ̇, θ̇, ψ̇)."""
     dphi, dtheta, dpsi = rates[0], rates[1], rates[2]
@@ -121,7 +121,7 @@ def nominal_torque(p, channel: int, accel_d: float, de: float, rates) -> float:
     return iz * (accel_d - lam * de) + (iy - ix) * dphi * dtheta  # eq. (10c)
 
 
-@njit(cache=True)
+@inlined
 def switch(p, mem, channel: int, s: float, dt: float) -> float:
     """Eq. (11)'s switching term u_sw for one channel, F = F̂ − u_sw. The super-twisting
     integral first advances over dt with the sign held since the previous call (exact for
@@ -132,7 +132,7 @@ def switch(p, mem, channel: int, s: float, dt: float) -> float:
     return switching_term(s, p.beta[channel], p.law, p.shape[channel], mem.integral[channel])
 
 
-@njit(cache=True)
+@inlined
 def _position_axis(p, mem, a: int, pos, vel, ref, dt: float) -> tuple:
     """Errors (6), surface (7a)–(7c) and force (11a)–(11c) on axis a: (F, s)."""
     e, de = pos[a] - ref.position[a], vel[a] - ref.velocity[a]  # eq. (6): e1 … e6
@@ -141,7 +141,7 @@ def _position_axis(p, mem, a: int, pos, vel, ref, dt: float) -> tuple:
     return nominal_force(p, a, ref.acceleration[a], de, vel[a]) - switch(p, mem, a, s, dt), s
 
 
-@njit(cache=True)
+@inlined
 def position_smc(p, mem, pos, vel, ref, dt: float) -> PositionOut:
     """The position stage: eq. (6), (7a)–(7c), (9a)–(9c) and (11a)–(11c) per world axis."""
     fx, sx = _position_axis(p, mem, X, pos, vel, ref, dt)
@@ -150,7 +150,7 @@ def position_smc(p, mem, pos, vel, ref, dt: float) -> PositionOut:
     return PositionOut((fx, fy, fz), (sx, sy, sz))
 
 
-@njit(cache=True)
+@inlined
 def converter(p, force: tuple, psi: float, yaw_d: float) -> AttitudeSetpoint:
     """Eq. (4), with (4c) as corrected in errata item 2: (F, θ_d, φ_d) from (Fx, Fy, Fz).
 
@@ -165,7 +165,7 @@ def converter(p, force: tuple, psi: float, yaw_d: float) -> AttitudeSetpoint:
     return AttitudeSetpoint(fz / (math.cos(theta) * math.cos(phi)), phi, theta, yaw_d)  # eq. (4a)
 
 
-@njit(cache=True)
+@inlined
 def command_filter(p, mem, sp: AttitudeSetpoint, dt: float, restart: bool,
                    phi: tuple) -> tuple:
     """Errata item 8: (θ_c, θ̇_c, θ̈_c) and (φ_c, φ̇_c, φ̈_c) now. The filter advances over dt
@@ -182,7 +182,7 @@ def command_filter(p, mem, sp: AttitudeSetpoint, dt: float, restart: bool,
             differentiator.output(wn, zeta, mem.phi_c, mem.dphi_c, sp.roll))
 
 
-@njit(cache=True)
+@inlined
 def attitude_smc(p, mem, euler, rates, sp: AttitudeSetpoint, ref, dt: float, restart: bool,
                  phi: tuple) -> AttitudeOut:
     """The filtered commands (errata item 8), errors (6) with e7, e8 on θ and e9, e10 on φ
@@ -204,7 +204,7 @@ def attitude_smc(p, mem, euler, rates, sp: AttitudeSetpoint, ref, dt: float, res
     return AttitudeOut((t1, t2, t3), rate_sp, (s_theta, s_phi, s_psi))
 
 
-@njit(cache=True)
+@inlined
 def _attitude_channel(p, mem, ch: int, e: float, de: float, accel_d: float, rates,
                       dt: float) -> tuple:
     """Surface (7d)–(7f) and torque (10), (11d)–(11f) of one attitude channel: (τ, s)."""
@@ -213,7 +213,7 @@ def _attitude_channel(p, mem, ch: int, e: float, de: float, accel_d: float, rate
     return nominal_torque(p, ch, accel_d, de, rates) - switch(p, mem, ch, s, dt), s
 
 
-@njit(cache=True)
+@inlined
 def filter_transition(p, mem, dt: float) -> tuple:
     """Φ(dt) of the command filter, computed again only when dt changes: at a steady rate,
     once (an exponential and a rotation, the dearest part of the step otherwise). A step
