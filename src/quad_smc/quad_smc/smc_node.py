@@ -309,8 +309,9 @@ def rehearse(scenario: SmcScenario, steps: int = 3) -> None:
     for use_estimator in (True, False):
         onboard = Onboard(scenario, FlightConfig(), use_estimator, FlightPlan())
         still = np.zeros((1, 3))
-        start = onboard.law.trajectory.sample(0.0).position[:1].copy()
-        truth = VehicleState(start, still, still, still)
+        start = onboard.law.trajectory.sample(0.0).position[0]
+        # Through the message, as a ground-truth flight gets it (decoding calls kernels too).
+        _, truth = _truth_state(wire.encode_odometry(0.0, start, level, still[0], still[0]))
         onboard.warm_up()
         onboard.initialize(0.0, truth)
         for k in range(steps):
