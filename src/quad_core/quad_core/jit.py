@@ -11,10 +11,10 @@ from numba import njit
 
 #: A small kernel of a hot loop, inlined by numba into each caller (before LLVM sees it), where a
 #: plain call between kernels passes every array as its fields and every tuple through memory:
-#: inlined, the plant's chain (advance → RK4 → derivative) ran 1.8x and the flight manager and
-#: SMC 2.7x as fast in the Monte Carlo batch. Not for a kernel called
-#: straight from a prange loop with records (control_step, vehicle_step, fly_vehicle, track):
-#: numba's parfor analysis fails on them inlined.
+#: inlined, the plant's chain (advance → RK4 → derivative) ran 1.8x as fast in the Monte Carlo
+#: batch, and the flight manager's and SMC's part of a step fell from 523 to 195 ns. Not for a
+#: kernel called straight from a prange loop with records (control_step, vehicle_step,
+#: fly_vehicle, track): numba's parfor analysis fails on them inlined.
 inlined = njit(cache=True, inline='always')
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib.util
-import sys
 from pathlib import Path
 
 import numba
@@ -37,13 +36,9 @@ def test_forget_removes_the_cached_kernels_of_a_module_and_no_other(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, cache_dir: bool) -> None:
     monkeypatch.setattr(numba.config, 'CACHE_DIR', str(tmp_path / 'cache') if cache_dir else '')
     edited, other = (_cached_module(tmp_path, f'kernels_{k}_{cache_dir:d}') for k in 'ab')
-    try:
-        root = tmp_path / 'cache' if cache_dir else tmp_path / '__pycache__'
-        before = {p.name for p in root.rglob('*.nb[ic]')}
-        assert {n.split('.')[0] for n in before} == {edited.__name__, other.__name__}
-        assert forget([edited]) == 2  # the index and the compiled data of `twice`
-        assert {p.name for p in root.rglob('*.nb[ic]')} == {
-            n for n in before if n.startswith(other.__name__)}
-    finally:
-        sys.modules.pop(edited.__name__, None)
-        sys.modules.pop(other.__name__, None)
+    root = tmp_path / 'cache' if cache_dir else tmp_path / '__pycache__'
+    before = {p.name for p in root.rglob('*.nb[ic]')}
+    assert {n.split('.')[0] for n in before} == {edited.__name__, other.__name__}
+    assert forget([edited]) == 2  # the index and the compiled data of `twice`
+    assert {p.name for p in root.rglob('*.nb[ic]')} == {
+        n for n in before if n.startswith(other.__name__)}
